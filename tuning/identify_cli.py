@@ -1,0 +1,16 @@
+"""``fbpress identify``: registered through the ``fbpress.commands`` entry point (placeholder until it lands)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def _not_yet(args: argparse.Namespace) -> int:
+    print("fbpress identify: not available yet in this build", file=sys.stderr)
+    return 2
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("identify", help="fit ARX models, choose the order by AIC/FPE")
+    p.set_defaults(func=_not_yet)
