@@ -1,0 +1,395 @@
+"""Lockstep simulation: plant + soft-PLC on a simulated clock, no sockets.
+
+:class:`LockstepSim` holds a P = 1 :class:`hil_sim.plant.Plant` and a
+:class:`hil_sim.plc.SoftPlc`.  Its :attr:`~LockstepSim.link` implements
+:class:`runtime.link.Link` on the DB byte arrays directly, and its
+:attr:`~LockstepSim.clock` implements :class:`runtime.clock.Clock` on simulated
+time: ``sleep_until(t)`` advances the plant in ``dt`` substeps (100 µs) and runs
+a PLC scan at every 1 ms boundary.  The very same runtime loop therefore runs
+deterministically (for a seed) and as fast as the plant computes.
+
+Ordering inside one millisecond: the plant integrates with the outputs of the
+last scan; at the boundary the PLC scans (reads the sensor at that instant and
+the latest ``pc_to_plc``), so a read at ``t`` sees data sampled at the last scan
+at or before ``t`` and a write is acted on at the next scan after it, as on the
+real PLC.
+
+Transport faults of the scenario engine act on the link: ``link-drop`` closes
+it (next call raises :class:`~runtime.link.LinkDownError` until ``connect()``),
+``freeze`` makes calls time out (they cost ``io_timeout_s`` of simulated time,
+then raise :class:`~runtime.link.LinkTimeoutError` and close the link, like the
+S7 link), ``restart`` refuses connections for its downtime.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import structlog
+from pydantic import BaseModel
+
+from hil_sim.plc import PlcConfig, SoftPlc
+from hil_sim.scenarios import ScenarioEngine, ScenarioError, as_specs, part_files
+from runtime.layout import PC_TO_PLC, PcToPlc, PlcToPc
+from runtime.link import LinkDownError, LinkProtocolError, LinkTimeoutError
+
+log = structlog.get_logger("fbpress.sim.lockstep")
+
+
+def plant_pump_limit_rpm(config: Any) -> float | None:
+    """The pump speed limit (rpm) from a plant config, or None if it cannot be found there."""
+    pump = getattr(config, "pump", None)
+    for name in ("max_rpm", "n_max_rpm", "rpm_max", "speed_max_rpm"):
+        value = getattr(pump, name, None) if pump is not None else None
+        if value is not None:
+            return float(value)
+    return None
+
+
+def build_plant(
+    plant_config: Any = None,
+    parts: Iterable[Path] = (),
+    *,
+    dt: float = 1e-4,
+    seed: int = 0,
+) -> tuple[Any, Any]:
+    """Make a P = 1 plant from a config, a config file path or None (defaults), plus part files.
+
+    Returns
+    -------
+    plant, config
+    """
+    from hil_sim.plant import Plant, load_plant_config
+
+    parts = list(parts)
+    if plant_config is None or isinstance(plant_config, str | Path):
+        config = load_plant_config(plant_config, overrides=parts)
+    else:
+        if parts:
+            raise ScenarioError("scenario 'part' needs the plant config as a file path (or None), not a PlantConfig")
+        config = plant_config
+    return Plant(config, dt=dt, seed=seed), config
+
+
+def make_plant_inputs(plant: Any) -> Any:
+    """Zero (rest) inputs for ``plant``; a test double may provide its own ``zero_inputs()``."""
+    factory = getattr(plant, "zero_inputs", None)
+    if factory is not None:
+        return factory()
+    from hil_sim.plant import PlantInputs
+
+    return PlantInputs.zeros(plant.P)
+
+
+class _PlantSlug:
+    """Scenario target for plant faults."""
+
+    def __init__(self, plant: Any) -> None:
+        self.plant = plant
+
+    def set_slug_thickness_m(self, thickness_m: float) -> None:
+        setter = getattr(self.plant, "set_slug_thickness_m", None)
+        if setter is None:
+            raise ScenarioError("scenario 'slug': this plant cannot place a slug at run time (no set_slug_thickness_m)")
+        setter(thickness_m)
+
+
+class PlantDriver:
+    """Advance a plant in substeps with a PLC scan at every scan boundary (shared by lockstep and real time).
+
+    The scan at ``k = 0`` runs at construction, so the PLC block is valid before the first read.
+    """
+
+    def __init__(self, plant: Any, plc: SoftPlc, dt: float) -> None:
+        ratio = plc.config.scan_period_s / dt
+        self.steps_per_scan = round(ratio)
+        if self.steps_per_scan < 1 or abs(ratio - self.steps_per_scan) > 1e-9 * max(1.0, ratio):
+            raise ValueError(f"plc.scan_period_s ({plc.config.scan_period_s}) must be a multiple of dt ({dt})")
+        self.plant, self.plc, self.dt = plant, plc, dt
+        self.u = make_plant_inputs(plant)
+        self.k = 0
+        self._next_scan = 0
+        self._scan()
+
+    @property
+    def t(self) -> float:
+        """Plant time, s (an integer number of substeps: no accumulated rounding)."""
+        return self.k * self.dt
+
+    def reset(self) -> None:
+        self.plant.reset()
+        self.plc.reset()
+        self.k = 0
+        self._next_scan = 0
+        self._scan()
+
+    def _scan(self) -> None:
+        self.plc.scan(self.k * self.dt, self.plant).write_into(self.u)
+        self._next_scan = self.k + self.steps_per_scan
+
+    def advance_to_step(self, k_target: int) -> None:
+        """Integrate up to substep ``k_target``, scanning at each boundary reached."""
+        plant, u = self.plant, self.u
+        while self.k < k_target:
+            n = min(k_target, self._next_scan) - self.k
+            plant.step(u, n)
+            self.k += n
+            if self.k == self._next_scan:
+                self._scan()
+
+    def step_for(self, t: float) -> int:
+        """The first substep index at or after time ``t``."""
+        return max(0, math.ceil(t / self.dt - 1e-6))
+
+
+class SimClock:
+    """:class:`runtime.clock.Clock` on simulated time: ``sleep_until`` advances the simulation."""
+
+    def __init__(self, sim: LockstepSim) -> None:
+        self._sim = sim
+
+    def now(self) -> float:
+        return self._sim.t
+
+    def sleep_until(self, t: float) -> None:
+        self._sim.run_until(t)
+
+
+class LockstepLink:
+    """:class:`runtime.link.Link` straight onto the soft-PLC's DB byte arrays.
+
+    Parameters
+    ----------
+    sim
+        The owning simulation (time advances on timeouts and latency).
+    io_timeout_s
+        Simulated cost of a call to a frozen PLC before it raises.
+    connect_timeout_s
+        Simulated cost of a connect attempt to a frozen PLC.
+    latency_s
+        Simulated time each successful read or write takes (0: instantaneous;
+        a real S7-1200 serves PUT/GET in its communication slot, milliseconds).
+    """
+
+    def __init__(
+        self,
+        sim: LockstepSim,
+        *,
+        io_timeout_s: float = 0.02,
+        connect_timeout_s: float = 1.0,
+        latency_s: float = 0.0,
+    ) -> None:
+        self._sim = sim
+        self.io_timeout_s = io_timeout_s
+        self.connect_timeout_s = connect_timeout_s
+        self.latency_s = latency_s
+        self._connected = False
+        self._frozen = False
+        self._down = False
+        self.reads = 0
+        self.writes = 0
+
+    # -- Link -------------------------------------------------------------------
+    @property
+    def connected(self) -> bool:
+        return self._connected
+
+    def connect(self) -> None:
+        self._connected = False
+        if self._down:
+            raise LinkDownError("lockstep: connection refused (PLC restarting)")
+        if self._frozen:
+            self._sim.advance(self.connect_timeout_s)
+            raise LinkDownError(f"lockstep: handshake not answered within {self.connect_timeout_s} s (PLC frozen)")
+        self._connected = True
+
+    def read_block(self) -> bytes:
+        self._check()
+        plc = self._sim.plc
+        with plc.lock_plc_to_pc:
+            data = bytes(plc.plc_to_pc)
+        self.reads += 1
+        if self.latency_s:
+            self._sim.advance(self.latency_s)
+        return data
+
+    def write_block(self, data: bytes | bytearray) -> None:
+        if len(data) != PC_TO_PLC.size:
+            raise LinkProtocolError(f"lockstep: pc_to_plc is {PC_TO_PLC.size} bytes, write of {len(data)} refused")
+        self._check()
+        plc = self._sim.plc
+        with plc.lock_pc_to_plc:
+            plc.pc_to_plc[:] = data
+        self.writes += 1
+        if self.latency_s:
+            self._sim.advance(self.latency_s)
+
+    def close(self) -> None:
+        self._connected = False
+
+    def _check(self) -> None:
+        if not self._connected:
+            raise LinkDownError("lockstep: not connected (dropped by the PLC or never connected)")
+        if self._frozen:
+            self._sim.advance(self.io_timeout_s)
+            self._connected = False  # like the S7 link: after a timeout the stream is out of step
+            raise LinkTimeoutError(f"lockstep: PLC did not answer within {self.io_timeout_s} s (frozen)")
+
+    # -- scenario TransportTarget -------------------------------------------------
+    def drop_clients(self) -> None:
+        self._connected = False
+
+    def freeze(self) -> None:
+        self._frozen = True
+
+    def thaw(self) -> None:
+        self._frozen = False
+
+    def go_down(self) -> None:
+        self._down = True
+        self._connected = False
+
+    def come_back(self) -> None:
+        self._down = False
+
+
+class LockstepSim:
+    """Plant + soft-PLC in lockstep on simulated time.
+
+    Parameters
+    ----------
+    plant_config
+        A ``PlantConfig``, a plant TOML path, or None for the built-in defaults.
+    scenario
+        Scenario spec(s): a ``--scenario`` string, a spec object, or a list
+        (see :mod:`hil_sim.scenarios`); ``part`` specs are merged into the plant
+        config.
+    seed
+        Seed of the plant's sensor noise and the scenario noise.
+    dt
+        Plant substep, s (the PLC scans every ``plc_config.scan_period_s``).
+    plc_config
+        :class:`hil_sim.plc.PlcConfig` (defaults: layout DB numbers, 100 ms
+        watchdog, auto_mode and cycle_start on).
+    plant
+        Use this plant object instead of building one (test doubles).
+    io_timeout_s, connect_timeout_s, latency_s
+        See :class:`LockstepLink`.
+
+    Attributes
+    ----------
+    plant, plc, link, clock, scenarios
+    """
+
+    def __init__(
+        self,
+        plant_config: Any = None,
+        *,
+        scenario: str | BaseModel | Iterable[str | BaseModel] | None = None,
+        seed: int = 0,
+        dt: float = 1e-4,
+        plc_config: PlcConfig | None = None,
+        plant: Any = None,
+        io_timeout_s: float = 0.02,
+        connect_timeout_s: float = 1.0,
+        latency_s: float = 0.0,
+    ) -> None:
+        specs = as_specs(scenario)
+        if plant is None:
+            plant, plant_config = build_plant(plant_config, part_files(specs), dt=dt, seed=seed)
+        elif part_files(specs):
+            raise ScenarioError("scenario 'part' cannot be applied to a plant object given directly")
+        self.plant = plant
+        self.plant_config = plant_config
+        self.scenarios = ScenarioEngine(specs, seed=seed)
+        self.plc = SoftPlc(
+            plc_config,
+            pump_max_rpm=plant_pump_limit_rpm(plant_config) or getattr(plant, "pump_max_rpm", None),
+            scenarios=self.scenarios,
+        )
+        self.link = LockstepLink(
+            self, io_timeout_s=io_timeout_s, connect_timeout_s=connect_timeout_s, latency_s=latency_s
+        )
+        self.clock = SimClock(self)
+        self.scenarios.transport = self.link
+        self.scenarios.plant = _PlantSlug(plant)
+        self._driver = PlantDriver(plant, self.plc, plant.dt)
+
+    @property
+    def t(self) -> float:
+        """Simulated time, s."""
+        return self._driver.t
+
+    @property
+    def dt(self) -> float:
+        return self._driver.dt
+
+    def run_until(self, t: float) -> None:
+        """Advance the simulation to time ``t`` (no-op if already there)."""
+        self._driver.advance_to_step(self._driver.step_for(t))
+
+    def advance(self, duration_s: float) -> None:
+        """Advance the simulation by ``duration_s``."""
+        self.run_until(self.t + duration_s)
+
+    def step_scans(self, n: int = 1) -> None:
+        """Advance by ``n`` PLC scan periods."""
+        self._driver.advance_to_step(self._driver.k + n * self._driver.steps_per_scan)
+
+    def reset(self) -> None:
+        """Plant at rest on BDC, PLC cold-started, time 0 (scenario state is kept)."""
+        self._driver.reset()
+
+    # -- control handle (same API as the real-time sim) --------------------------
+    def inject(self, name: str, **params: Any) -> None:
+        """Fire a fault at the next scan (see :meth:`hil_sim.scenarios.ScenarioEngine.inject`)."""
+        self.scenarios.inject(name, **params)
+
+    def clear(self, name: str | None = None) -> None:
+        """End a fault (all with None) at the next scan."""
+        self.scenarios.clear(name)
+
+    def set_inputs(self, **values: bool) -> None:
+        """Operator inputs: ``auto_mode``, ``cycle_start``, ``estop``, ``fault_reset``."""
+        self.plc.set_inputs(**values)
+
+    def pulse_reset(self, duration_s: float = 0.05) -> None:
+        """Operator reset press (held for ``duration_s`` of simulated time)."""
+        self.plc.pulse_reset(duration_s)
+
+    # -- stepping without a runtime (tests, tuning) ------------------------------
+    def command(self, cmd: PcToPlc | None = None, **fields: Any) -> PcToPlc:
+        """Write a ``pc_to_plc`` block as the PC would; keyword fields update ``cmd`` (or a fresh one).
+
+        Returns the command written (so a test can bump ``pc_heartbeat`` and write it again).
+        """
+        cmd = cmd if cmd is not None else PcToPlc()
+        for k, v in fields.items():
+            if not hasattr(cmd, k):
+                raise AttributeError(f"pc_to_plc has no field {k!r}")
+            setattr(cmd, k, v)
+        self.plc.write_command(cmd)
+        return cmd
+
+    def report(self) -> PlcToPc:
+        """The current ``plc_to_pc`` block, decoded."""
+        return self.plc.read_report()
+
+    def status(self) -> dict[str, Any]:
+        """A snapshot for logs and tests: time, true slide state, PLC state, active faults."""
+        p = self.plant
+        return {
+            "t_s": self.t,
+            "x_m": float(p.x[0]),
+            "v_m_s": float(p.v[0]),
+            "plc_heartbeat": self.plc.heartbeat,
+            "pc_alive": self.plc.pc_alive,
+            "outputs_live": self.plc.outputs_live,
+            "pc_watchdog_tripped": self.plc.watchdog_tripped,
+            "fault_latched": self.plc.fault_latched,
+            "slug_detected": self.plc.slug_detected,
+            "faults": self.scenarios.active_names(),
+        }

@@ -1,0 +1,260 @@
+"""The emulated PLC program (hil_sim.plc) on a fake plant, stepped in lockstep."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from hil_sim.lockstep import LockstepSim
+from hil_sim.plc import PlcConfig, SoftPlc
+from runtime.layout import PcToPlc
+
+PERIOD = 2e-3  # the runtime's default 500 Hz
+
+
+class FakePc:
+    """Writes pc_to_plc like the runtime: heartbeat +1 every cycle."""
+
+    def __init__(self, sim: LockstepSim, **fields) -> None:
+        self.sim = sim
+        self.cmd = PcToPlc(controller_active=True, **fields)
+
+    def run(self, duration_s: float, beat: bool = True, **fields) -> None:
+        for k, v in fields.items():
+            setattr(self.cmd, k, v)
+        end = self.sim.t + duration_s
+        while self.sim.t < end - 1e-9:
+            if beat:
+                self.cmd.pc_heartbeat += 1
+            self.sim.command(self.cmd)
+            self.sim.advance(PERIOD)
+
+
+def test_heartbeat_counts_scans(fake_sim):
+    before = fake_sim.report().plc_heartbeat
+    fake_sim.step_scans(7)
+    assert fake_sim.report().plc_heartbeat - before == 7
+    assert fake_sim.plc.scans == 8  # the scan at t = 0 plus seven
+
+
+def test_live_pc_commands_reach_the_plant(fake_sim, fake_plant):
+    pc = FakePc(fake_sim, pump_speed_rpm=1000.0, k_fa=True)
+    pc.run(0.02)
+    assert fake_sim.plc.outputs_live
+    assert fake_plant.last_inputs["pump_rpm_cmd"] == 1000.0
+
+
+def test_commands_of_a_pc_never_seen_alive_are_not_applied(fake_sim, fake_plant):
+    pc = FakePc(fake_sim, pump_speed_rpm=1000.0)
+    pc.run(0.3, beat=False)
+    assert fake_plant.last_inputs["pump_rpm_cmd"] == 0.0
+    assert not fake_sim.report().pc_watchdog_tripped  # never armed: nothing to trip
+
+
+def test_watchdog_trips_when_heartbeat_stalls_forces_safe_and_latches_until_reset(fake_sim, fake_plant):
+    timeout = fake_sim.plc.config.watchdog_timeout_s
+    pc = FakePc(fake_sim, pump_speed_rpm=1500.0, valve_current_mA=12.0, k_fa=True)
+    pc.run(0.05)
+    assert fake_plant.last_inputs["pump_rpm_cmd"] == 1500.0
+    last_beat = fake_sim.t - PERIOD  # the last write happened one period ago
+
+    # PC stalls: same block rewritten, heartbeat frozen.
+    pc.run(timeout - 0.005, beat=False)
+    assert not fake_sim.report().pc_watchdog_tripped, "tripped before the time-out"
+    assert fake_plant.last_inputs["pump_rpm_cmd"] == 1500.0
+    pc.run(0.01, beat=False)
+    rep = fake_sim.report()
+    assert rep.pc_watchdog_tripped
+    assert fake_sim.t - last_beat <= timeout + 0.01 + 1e-9
+    assert fake_plant.last_inputs["pump_rpm_cmd"] == 0.0
+    assert fake_plant.last_inputs["valve_mA"] == 0.0
+
+    # The PC comes back: still latched, still safe.
+    pc.run(0.2)
+    assert fake_sim.report().pc_watchdog_tripped
+    assert fake_plant.last_inputs["pump_rpm_cmd"] == 0.0
+
+    # Operator reset: cleared, and the live PC drives again.
+    fake_sim.pulse_reset(0.01)
+    pc.run(0.05)
+    assert not fake_sim.report().pc_watchdog_tripped
+    assert fake_plant.last_inputs["pump_rpm_cmd"] == 1500.0
+
+
+def test_watchdog_timeout_is_configurable(fake_plant):
+    sim = LockstepSim(plant=fake_plant, plc_config=PlcConfig(watchdog_timeout_s=0.02))
+    pc = FakePc(sim, pump_speed_rpm=500.0)
+    pc.run(0.02)
+    pc.run(0.015, beat=False)
+    assert not sim.report().pc_watchdog_tripped
+    pc.run(0.01, beat=False)
+    assert sim.report().pc_watchdog_tripped
+    assert fake_plant.last_inputs["pump_rpm_cmd"] == 0.0
+
+
+@pytest.mark.parametrize(
+    ("rpm", "mA", "want_rpm", "want_mA"),
+    [
+        (9999.0, 55.0, 2500.0, 40.0),
+        (-9999.0, -3.0, -2500.0, 0.0),
+        (math.nan, math.nan, 0.0, 0.0),
+        (math.inf, math.inf, 0.0, 0.0),
+        (-1234.5, 12.8, -1234.5, 12.8),
+    ],
+)
+def test_commands_are_clamped_and_non_finite_becomes_zero(fake_sim, fake_plant, rpm, mA, want_rpm, want_mA):
+    FakePc(fake_sim, pump_speed_rpm=rpm, valve_current_mA=mA).run(0.01)
+    assert fake_plant.last_inputs["pump_rpm_cmd"] == pytest.approx(want_rpm, rel=1e-6)
+    assert fake_plant.last_inputs["valve_mA"] == pytest.approx(want_mA, rel=1e-6)
+
+
+def test_pump_limit_comes_from_the_plant_unless_configured(fake_plant):
+    sim = LockstepSim(plant=fake_plant, plc_config=PlcConfig(pump_max_rpm=1000.0))
+    FakePc(sim, pump_speed_rpm=2000.0).run(0.01)
+    assert fake_plant.last_inputs["pump_rpm_cmd"] == 1000.0
+
+
+def test_missing_pump_limit_is_refused():
+    with pytest.raises(ValueError, match="pump_max_rpm"):
+        SoftPlc(PlcConfig())
+
+
+def test_controller_inactive_forces_safe(fake_sim, fake_plant):
+    pc = FakePc(fake_sim, pump_speed_rpm=800.0)
+    pc.run(0.01)
+    assert fake_plant.last_inputs["pump_rpm_cmd"] == 800.0
+    pc.run(0.01, controller_active=False)
+    assert fake_plant.last_inputs["pump_rpm_cmd"] == 0.0
+
+
+def test_estop_forces_safe_and_latches_until_released_and_reset(fake_sim, fake_plant):
+    pc = FakePc(fake_sim, pump_speed_rpm=800.0, k_fa=True)
+    pc.run(0.01)
+    fake_sim.set_inputs(estop=True)
+    pc.run(0.01)
+    rep = fake_sim.report()
+    assert rep.estop and rep.fault_latched
+    assert fake_plant.last_inputs["pump_rpm_cmd"] == 0.0
+
+    fake_sim.pulse_reset(0.005)  # reset while the chain is still open: no effect
+    pc.run(0.01)
+    assert fake_sim.report().fault_latched
+
+    fake_sim.set_inputs(estop=False)
+    pc.run(0.01)
+    assert fake_sim.report().fault_latched and not fake_sim.report().estop
+    assert fake_plant.last_inputs["pump_rpm_cmd"] == 0.0
+
+    fake_sim.pulse_reset(0.005)
+    pc.run(0.01)
+    assert not fake_sim.report().fault_latched
+    assert fake_plant.last_inputs["pump_rpm_cmd"] == 800.0
+
+
+def test_unknown_operator_input_is_refused_whole(fake_sim):
+    with pytest.raises(KeyError, match="estopp"):
+        fake_sim.set_inputs(estop=True, estopp=True)
+    assert not fake_sim.plc.inputs.estop
+
+
+def test_operator_inputs_are_reported(fake_sim):
+    fake_sim.set_inputs(auto_mode=False, cycle_start=False)
+    fake_sim.step_scans(1)
+    rep = fake_sim.report()
+    assert (rep.auto_mode, rep.cycle_start) == (False, False)
+    fake_sim.set_inputs(auto_mode=True, cycle_start=True)
+    fake_sim.step_scans(1)
+    rep = fake_sim.report()
+    assert (rep.auto_mode, rep.cycle_start) == (True, True)
+
+
+def test_prefill_closed_only_in_bl_and_eject_only_in_fr(fake_sim, fake_plant):
+    pc = FakePc(fake_sim)
+    seen = {}
+    for stage in ("k_fa", "k_dt", "k_bl", "k_fr"):
+        flags = {s: s == stage for s in ("k_fa", "k_dt", "k_bl", "k_fr")}
+        pc.run(0.006, **flags)
+        seen[stage] = (fake_plant.last_inputs["prefill_open"], fake_plant.last_inputs["eject_enable"])
+    assert seen == {
+        "k_fa": (True, False),
+        "k_dt": (True, False),
+        "k_bl": (False, False),
+        "k_fr": (True, True),
+    }
+
+
+def test_decompression_opens_at_bl_to_fr_edge_until_pressure_is_low(fake_sim, fake_plant):
+    pc = FakePc(fake_sim, k_bl=True)
+    fake_plant.p_m[0] = 200e5
+    pc.run(0.01)
+    assert not fake_plant.last_inputs["decompress_open"]
+    pc.run(0.01, k_bl=False, k_fr=True)
+    assert fake_plant.last_inputs["decompress_open"]
+    fake_plant.p_m[0] = fake_sim.plc.config.decompress_done_Pa * 0.5
+    pc.run(0.004)
+    assert not fake_plant.last_inputs["decompress_open"]
+
+
+def test_decompression_ends_on_timeout(fake_sim, fake_plant):
+    timeout = fake_sim.plc.config.decompress_timeout_s
+    pc = FakePc(fake_sim, k_bl=True)
+    fake_plant.p_m[0] = 200e5
+    pc.run(0.01)
+    pc.run(timeout - 0.01, k_bl=False, k_fr=True)
+    assert fake_plant.last_inputs["decompress_open"]
+    pc.run(0.02)
+    assert not fake_plant.last_inputs["decompress_open"]
+
+
+def test_no_decompression_when_fr_does_not_follow_bl(fake_sim, fake_plant):
+    pc = FakePc(fake_sim, k_dt=True)
+    fake_plant.p_m[0] = 200e5
+    pc.run(0.01)
+    pc.run(0.01, k_dt=False, k_fr=True)
+    assert not fake_plant.last_inputs["decompress_open"]
+
+
+def test_slug_detected_in_dt_only_and_latched(fake_sim, fake_plant):
+    thr = fake_sim.plc.config.slug_force_threshold_N
+    pc = FakePc(fake_sim, k_fa=True)
+    fake_plant.slug_force_N[0] = 2 * thr
+    pc.run(0.01)
+    assert not fake_sim.report().slug_detected, "die protection only watches DT"
+    fake_plant.slug_force_N[0] = 0.5 * thr
+    pc.run(0.01, k_fa=False, k_dt=True)
+    assert not fake_sim.report().slug_detected
+    fake_plant.slug_force_N[0] = 2 * thr
+    pc.run(0.004)
+    assert fake_sim.report().slug_detected
+    fake_plant.slug_force_N[0] = 0.0
+    pc.run(0.01, k_dt=False, k_fr=True)
+    assert fake_sim.report().slug_detected, "latched until reset"
+    fake_sim.pulse_reset(0.005)
+    pc.run(0.01)
+    assert not fake_sim.report().slug_detected
+
+
+def test_values_are_reported_in_plc_units(fake_sim, fake_plant):
+    fake_plant.x[0] = 0.0425
+    fake_plant.p_m[0] = 250e5
+    fake_plant.p_f[0] = 12.5e5
+    fake_plant.p_s[0] = 95e5
+    fake_plant.source_stage[0] = 3
+    fake_sim.step_scans(1)
+    rep = fake_sim.report()
+    assert rep.slide_position_mm == pytest.approx(42.5, rel=1e-6)
+    assert rep.main_pressure_bar == pytest.approx(250.0, rel=1e-6)
+    assert rep.fast_pressure_bar == pytest.approx(12.5, rel=1e-6)
+    assert rep.supply_pressure_bar == pytest.approx(95.0, rel=1e-6)
+    assert rep.source_stage == 3
+
+
+def test_custom_db_numbers_and_bad_config_are_named():
+    from pydantic import ValidationError
+
+    assert PlcConfig(db_plc_to_pc=20, db_pc_to_plc=21).db_pc_to_plc == 21
+    with pytest.raises(ValidationError, match="watchdog_timeout_s"):
+        PlcConfig(watchdog_timeout_s=-1)
+    with pytest.raises(ValidationError, match="extra"):
+        PlcConfig(watchdog_timeout=0.2)
