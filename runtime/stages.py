@@ -125,7 +125,9 @@ class StageConfig(BaseModel):
     )
     bdc_m: float = Field(0.0005, ge=0, le=0.01, description="FR/SLUG_RETURN land when x ≤ this (and speed small)")
     bdc_hysteresis_m: float = Field(
-        0.0005, ge=0, le=0.01,
+        0.0005,
+        ge=0,
+        le=0.01,
         description="a start is accepted up to bdc_m + this, so a slide resting on BDC that reads a little "
         "above bdc_m (noise, sensor non-linearity) still counts as at BDC",
     )
@@ -336,9 +338,7 @@ class StageMachine:
                 Stage.SLUG_RETURN: lim.slug_return_s,
             }
         )
-        self._rows = {
-            s: tuple((getattr(self, f"_guard_{r.guard}"), r) for r in rows_from(s, table)) for s in Stage
-        }
+        self._rows = {s: tuple((getattr(self, f"_guard_{r.guard}"), r) for r in rows_from(s, table)) for s in Stage}
         self._result = StepResult()
         self.strokes = 0
         """Completed strokes (FR→IDLE transitions) since construction."""

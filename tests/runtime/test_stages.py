@@ -497,7 +497,7 @@ def test_a_table_with_an_unknown_guard_or_clashing_priorities_is_refused():
     with pytest.raises(ValueError, match="no_such_guard"):
         StageMachine(StageConfig(), bad_guard)
     clash = (*TRANSITIONS, Transition(Stage.DT, Stage.IDLE, "estop", "x", 11))
-    with pytest.raises(ValueError, match="DT.*priority 11"):
+    with pytest.raises(ValueError, match=r"DT.*priority 11"):
         StageMachine(StageConfig(), clash)
 
 
