@@ -25,7 +25,7 @@ uniform jitter and a random phase to the sensor clock.
 
 Usage::
 
-    .venv/bin/python benchmarks/estimator_accuracy.py [--rate-hz 500] [--jitter 0.05] [--seed 1] [--all]
+    .venv/bin/python benchmarks/estimator_accuracy.py [--rate-hz 500] [--jitter 0.05] [--seeds 5] [--all]
 """
 
 from __future__ import annotations
@@ -40,6 +40,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from runtime.estimator import EstimatorConfig, VelocityEstimator, bandwidth_hz
+from runtime.phased import PhasedPidConfig
+from runtime.pid import Pid
 
 FINE_DT = 1e-4  # 10 kHz truth grid
 SENSOR_DT = 5e-4  # BTL7 at 2 kHz
@@ -200,31 +202,87 @@ def label(cfg: EstimatorConfig | None, dt: float) -> str:
     return f"{cfg.kind} q={q:.3g} delay={cfg.delay_s * 1e3:.2f}ms ({bandwidth_hz(cfg, dt):.0f} Hz)"
 
 
+def command_noise(stroke, t_loop, z_meas, z_clean, cfg: EstimatorConfig, pid_cfg: PhasedPidConfig):
+    """Per stage: rms of the P and D terms of that stage's PID driven by the estimator's noise alone.
+
+    The PID is linear while unsaturated, so its response to the speed noise (estimate on the sensor
+    minus estimate on the exact position) is the noise it adds to the actuator command.
+    """
+    noise = run(VelocityEstimator(cfg), t_loop, z_meas) - run(VelocityEstimator(cfg), t_loop, z_clean)
+    rows = []
+    for name, a, b in stroke.windows:
+        if name not in ("FA", "DT", "BL", "FR"):
+            continue
+        sc = getattr(pid_cfg, name).model_copy(update={"output_min": -1e12, "output_max": 1e12, "slew_per_s": None})
+        pid = Pid(sc)
+        m = np.nonzero((t_loop >= a) & (t_loop < b))[0]
+        p_terms, d_terms = [], []
+        pid.reset(0.0, 0.0, float(noise[m[0]]))
+        for k in m[1:]:
+            pid.update(0.0, float(noise[k]), float(t_loop[k] - t_loop[k - 1]))
+            p_terms.append(pid.p_term)
+            d_terms.append(pid.d_term)
+        unit = "mA" if name == "BL" else "rpm"
+        rows.append(
+            (name, unit, float(np.sqrt(np.mean(np.square(p_terms)))), float(np.sqrt(np.mean(np.square(d_terms)))))
+        )
+    return rows
+
+
+def _scene(stroke: Stroke, rate_hz: float, jitter: float, seed: int):
+    rng = np.random.default_rng(seed)
+    t_sensor, reported = btl7(stroke, rng)
+    t_loop = loop_times(stroke.t[-1], rate_hz, jitter, rng)
+    z_meas = reported[np.searchsorted(t_sensor, t_loop, side="right") - 1]
+    z_clean = np.interp(t_loop, stroke.t, stroke.x)
+    return t_loop, z_meas, z_clean
+
+
+def _combine(per_seed: list[list[tuple]]) -> list[tuple]:
+    """rms figures: root of the mean square over seeds; lag: mean; max: max."""
+    out = []
+    for rows in zip(*per_seed, strict=True):
+        name = rows[0][0]
+        col = list(zip(*rows, strict=True))
+        rms, noise, track = (math.sqrt(float(np.mean(np.square(c)))) for c in col[1:4])
+        out.append((name, rms, noise, track, float(np.mean(col[4])), float(np.max(col[5]))))
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rate-hz", type=float, default=500.0)
     ap.add_argument("--jitter", type=float, default=0.05, help="uniform loop jitter, fraction of the period")
-    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--seeds", type=int, default=5, help="strokes (noise, jitter, sensor phase) to average over")
     ap.add_argument("--all", action="store_true", help="also try other tunings and kalman_cv")
     args = ap.parse_args(argv)
-    rng = np.random.default_rng(args.seed)
     stroke = Stroke()
-    t_sensor, reported = btl7(stroke, rng)
-    t_loop = loop_times(stroke.t[-1], args.rate_hz, args.jitter, rng)
-    z_meas = reported[np.searchsorted(t_sensor, t_loop, side="right") - 1]
-    z_clean = np.interp(t_loop, stroke.t, stroke.x)
+    scenes = [_scene(stroke, args.rate_hz, args.jitter, seed) for seed in range(1, args.seeds + 1)]
 
-    print(f"loop {args.rate_hz:g} Hz, jitter ±{args.jitter * 100:.0f} % of the period, seed {args.seed}")
+    print(f"loop {args.rate_hz:g} Hz, jitter ±{args.jitter * 100:.0f} % of the period, {args.seeds} seeds")
     print(f"{'estimator':<44} {'window':<10} {'rms':>7} {'noise':>7} {'track':>7} {'lag':>6} {'max':>7}")
     print(f"{'':<44} {'':<10} {'mm/s':>7} {'mm/s':>7} {'mm/s':>7} {'ms':>6} {'mm/s':>7}")
     cfgs: list[EstimatorConfig | None] = [None, *candidates(args.all)]
     for cfg in cfgs:
         factory = (lambda c=cfg: VelocityEstimator(c)) if cfg is not None else (lambda: None)
-        for name, rms, noise, track, lag, mx in evaluate(factory, stroke, t_loop, z_meas, z_clean):
+        rows = _combine([evaluate(factory, stroke, *scene) for scene in scenes])
+        for name, rms, noise, track, lag, mx in rows:
             print(
                 f"{label(cfg, 1 / args.rate_hz):<44} {name:<10} {rms * 1e3:7.3f} {noise * 1e3:7.3f} "
                 f"{track * 1e3:7.3f} {lag * 1e3:6.2f} {mx * 1e3:7.2f}"
             )
+    print()
+    print("actuator command noise from the default estimator's speed noise, default phased PID (Table 4 gains),")
+    print("first seed only")
+    for tf in (0.0, 0.01, 0.03):
+        base = PhasedPidConfig()
+        pid_cfg = base.model_copy(
+            update={
+                s: getattr(base, s).model_copy(update={"derivative_filter_s": tf}) for s in ("FA", "DT", "BL", "FR")
+            }
+        )
+        for name, unit, p_rms, d_rms in command_noise(stroke, *scenes[0], EstimatorConfig(), pid_cfg):
+            print(f"  Tf = {tf * 1e3:4.0f} ms  {name}: P term {p_rms:8.2f} {unit} rms, D term {d_rms:8.2f} {unit} rms")
     return 0
 
 
