@@ -43,7 +43,7 @@ import tomllib
 from bisect import bisect_right
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -166,7 +166,8 @@ class Quantisation(BaseModel):
     """Quantisation factors: physical inputs → universe units (before clipping to the universe).
 
     ``e`` is the speed error ``setpoint − measurement`` in m/s; ``ec`` is its time derivative de/dt in
-    m/s² (not the per-cycle change, so the factors do not depend on the loop rate).  The defaults put
+    m/s² (not the per-cycle change, so the factors do not depend on the loop rate; see
+    ``FuzzyConfig.ec_source``).  The defaults put
     the universe edge (e = ±0.6, ec = ±0.3) at an error of ±10 mm/s (the whole BL speed target) and an
     error change of ±0.1 m/s² (10 mm/s within 0.1 s, the contact dip of the plant model).
     """
@@ -227,6 +228,11 @@ class FuzzyConfig(BaseModel):
     universes: Universes = Field(default_factory=Universes, description="Term centres per variable (Table 5).")
     rules: RuleTables = Field(default_factory=RuleTables, description="Rule tables per output (Tables 6-8).")
     quantisation: Quantisation = Field(default_factory=Quantisation, description="Physical e, ec → universe units.")
+    ec_source: Literal["measurement", "error"] = Field(
+        "measurement",
+        description="ec from -d(measurement)/dt (no spike on a setpoint step or hand-over; equals de/dt for a "
+        "constant setpoint) or from d(setpoint - measurement)/dt.",
+    )
     ec_filter_s: float = Field(
         0.005,
         ge=0.0,

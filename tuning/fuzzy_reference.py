@@ -20,6 +20,8 @@ scikit-fuzzy 0.5.0 pitfalls this module works around:
   The output universes are ``linspace`` with ``output_points`` samples: scikit-fuzzy adds the
   points where each term crosses its own clip level, but not the crossings of a clip level with the
   neighbouring term's flank, which is where its centroid differs from the exact one (by O(step²)).
+* 0.5.0 calls ``np.maximum(a, b, out)`` with ``out`` positional, which numpy 2 deprecates (the
+  result is still right); that one warning is silenced around ``compute()``.
 * The edge terms are ``trimf([c0, c0, c1])`` / ``trimf([c_{n-2}, c_{n-1}, c_{n-1}])``: half
   triangles with the peak on the universe edge, identical on the universe to a shoulder.
 """
@@ -27,6 +29,7 @@ scikit-fuzzy 0.5.0 pitfalls this module works around:
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
@@ -139,7 +142,10 @@ class ReferenceController:
         sim = self.simulation
         sim.input["e"] = float(e)
         sim.input["ec"] = float(ec)
-        sim.compute()
+        with warnings.catch_warnings():
+            # 0.5.0 calls np.maximum(a, b, out) positionally; numpy 2 deprecates that (still correct)
+            warnings.filterwarnings("ignore", message="Passing more than 2 positional", category=DeprecationWarning)
+            sim.compute()
         return tuple(float(sim.output[o]) for o in OUTPUTS)  # type: ignore[return-value]
 
     def evaluate_many(self, e: Sequence[float], ec: Sequence[float]) -> np.ndarray:
