@@ -1,0 +1,105 @@
+"""Shared fixtures: a free TCP port, a bare S7 server with the layout's DBs, and a real-time soft-PLC.
+
+Everything binds 127.0.0.1 and picks its own port, so tests run in parallel with
+each other (and with other engineers' runs on this machine) and need no PLC or
+network.  Imports of ``hil_sim`` are inside the fixtures: the runtime's own tests
+do not pay for them.
+
+Fixtures
+--------
+free_port
+    A TCP port that was free a moment ago (prefer binding port 0 where you can).
+s7_server
+    :class:`hil_sim.s7server.SoftPlcServer` serving the two layout DBs as plain
+    byte arrays (no plant, no scan): protocol tests and link tests.
+soft_plc
+    The whole soft-PLC (plant + PLC scan + S7 server) in real time, in a
+    subprocess (``fbpress sim serve``): yields ``(host, port, handle)`` where
+    ``handle`` offers ``inject(name, **params)``, ``clear(name=None)``,
+    ``set_inputs(**bits)``, ``pulse_reset()``, ``status()``.
+soft_plc_thread
+    The same in this process (a thread): yields ``(host, port, sim)`` with
+    ``sim`` a :class:`hil_sim.realtime.RealtimeSim` (same control methods, and
+    direct access to ``sim.plant`` / ``sim.plc``).  Shares the GIL with the test.
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import pytest
+
+
+def find_free_port(host: str = "127.0.0.1") -> int:
+    """A port nobody was bound to a moment ago (there is a race: prefer port 0 where possible)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def free_port() -> int:
+    return find_free_port()
+
+
+@dataclass
+class ServedDbs:
+    """What the ``s7_server`` fixture yields."""
+
+    host: str
+    port: int
+    server: object  # hil_sim.s7server.SoftPlcServer
+    plc_to_pc: bytearray
+    pc_to_plc: bytearray
+    lock_plc_to_pc: threading.Lock
+    lock_pc_to_plc: threading.Lock
+
+
+@pytest.fixture
+def s7_server() -> Iterator[ServedDbs]:
+    from hil_sim.s7server import SoftPlcServer
+    from runtime.layout import PC_TO_PLC, PLC_TO_PC
+
+    srv = SoftPlcServer()
+    dbs = ServedDbs(
+        "127.0.0.1",
+        0,
+        srv,
+        bytearray(PLC_TO_PC.size),
+        bytearray(PC_TO_PLC.size),
+        threading.Lock(),
+        threading.Lock(),
+    )
+    srv.register_db(PLC_TO_PC.db, dbs.plc_to_pc, dbs.lock_plc_to_pc)
+    srv.register_db(PC_TO_PLC.db, dbs.pc_to_plc, dbs.lock_pc_to_plc)
+    dbs.port = srv.start(0)
+    try:
+        yield dbs
+    finally:
+        srv.stop()
+
+
+@pytest.fixture
+def soft_plc() -> Iterator[tuple[str, int, object]]:
+    from hil_sim.realtime import SoftPlcProcess
+
+    proc = SoftPlcProcess.start()
+    try:
+        yield proc.host, proc.port, proc
+    finally:
+        proc.stop()
+
+
+@pytest.fixture
+def soft_plc_thread() -> Iterator[tuple[str, int, object]]:
+    from hil_sim.realtime import RealtimeSim
+
+    sim = RealtimeSim()
+    sim.start()
+    try:
+        yield sim.host, sim.port, sim
+    finally:
+        sim.stop()
