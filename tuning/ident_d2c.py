@@ -28,6 +28,8 @@ from tuning.arx import ArxModel
 ZERO_POLE_TOL = 1e-10
 #: Relative imaginary part below which an eigenvalue counts as real.
 REAL_TOL = 1e-9
+#: Largest acceptable relative error estimate of scipy's matrix logarithm.
+LOGM_TOL = 1e-8
 #: Leading polynomial coefficients smaller than this, relative to the largest, are dropped.
 TRIM_TOL = 1e-10
 
@@ -115,7 +117,13 @@ def d2c_zoh(model: ArxModel) -> ContinuousTF:
     M[:n, :n] = Phi
     M[:n, n:] = Gam
     M[n, n] = 1.0
-    logM = linalg.logm(M)
+    # disp=False: scipy would print a warning for any error estimate above 1e-14 or so;
+    # the estimate is judged here instead.
+    logM, err = linalg.logm(M, disp=False)
+    if not np.isfinite(err) or err > LOGM_TOL:
+        raise D2CError(
+            f"ARX({model.na},{model.nb},{model.nk}): matrix logarithm inaccurate (error estimate {err:.3g})"
+        )
     if np.iscomplexobj(logM):
         if np.max(np.abs(logM.imag)) > 1e-8 * max(1.0, np.max(np.abs(logM.real))):
             raise D2CError(f"ARX({model.na},{model.nb},{model.nk}): the matrix logarithm is not real")

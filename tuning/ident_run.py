@@ -7,6 +7,7 @@ report module prints, dumps as JSON or plots.
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass, field
 
@@ -76,6 +77,20 @@ class Identification:
             if r.model.order == (na, nb, nk):
                 return r
         raise KeyError(f"ARX({na},{nb},{nk}) is not on the grid")
+
+
+def single_threaded_blas() -> contextlib.AbstractContextManager:
+    """Run BLAS/LAPACK on one thread inside the block (no-op without threadpoolctl).
+
+    The regressions are tall and skinny (10⁵ × ≤ 9): threads gain nothing, and on a loaded
+    machine OpenBLAS worker threads spin against other processes — measured 5-10× slower
+    on the shared 2-core bench.
+    """
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - threadpoolctl is a declared dependency
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
 
 
 def prepare(rec: ident_data.Record, decimate: int = 1) -> ident_data.Record:
@@ -170,7 +185,11 @@ def identify(
     ValueError
         If the order grid is invalid.
     """
-    grid = arx.order_grid(na, nb, nk)
+    with single_threaded_blas():
+        return _identify(estimation, validation, arx.order_grid(na, nb, nk), decimate)
+
+
+def _identify(estimation, validation, grid, decimate) -> Identification:
     est = prepare(estimation, decimate)
     val = prepare(validation, decimate) if validation is not None else None
     if val is not None and not math.isclose(val.Ts, est.Ts, rel_tol=ident_data.SAMPLING_TOLERANCE):
