@@ -153,7 +153,7 @@ def plot_surfaces(config: FuzzyConfig, out_dir: Path, points: int = 121) -> list
         fig = Figure(figsize=(7.0, 5.5), dpi=100)
         FigureCanvasAgg(fig)
         ax = fig.add_subplot(projection="3d")
-        ax.plot_surface(E, EC, Z[..., k], cmap="viridis", linewidth=0, antialiased=True)
+        ax.plot_surface(E, EC, Z[..., k], cmap="viridis", linewidth=0, antialiased=True, rcount=points, ccount=points)
         ax.set_xlabel("e (universe units)")
         ax.set_ylabel("ec (universe units)")
         ax.set_zlabel(f"{_LABELS[name]} (paper units)")
