@@ -61,11 +61,11 @@ class EstimatorConfig(BaseModel):
         description="σ of the position measurement noise [m] (BTL7: 2 µm noise, 1 µm quantisation)",
     )
     jerk_psd_m2_s5: float = Field(
-        1.0,
+        10.0,
         gt=0.0,
         allow_inf_nan=False,
         description="kalman_ca: spectral density of the white jerk driving the model [m²/s⁵]; "
-        "larger = faster, noisier (default: ≈ 36 Hz bandwidth at 500 Hz, 27 Hz at 100 Hz, 40 Hz at 1 kHz)",
+        "larger = faster, noisier (default: ≈ 52 Hz bandwidth at 500 Hz, 40 Hz at 100 Hz, 59 Hz at 1 kHz)",
     )
     accel_psd_m2_s3: float = Field(
         1.0e-5,
