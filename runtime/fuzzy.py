@@ -63,6 +63,7 @@ __all__ = [
     "Universes",
     "exact_centroid",
     "load_fuzzy_config",
+    "parse_fuzzy_config",
 ]
 
 INPUTS: tuple[str, str] = ("e", "ec")
