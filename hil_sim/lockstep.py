@@ -42,7 +42,7 @@ log = structlog.get_logger("fbpress.sim.lockstep")
 def plant_pump_limit_rpm(config: Any) -> float | None:
     """The pump speed limit (rpm) from a plant config, or None if it cannot be found there."""
     pump = getattr(config, "pump", None)
-    for name in ("max_rpm", "n_max_rpm", "rpm_max", "speed_max_rpm"):
+    for name in ("max_speed_rpm", "max_rpm"):
         value = getattr(pump, name, None) if pump is not None else None
         if value is not None:
             return float(value)
