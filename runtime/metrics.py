@@ -1,0 +1,304 @@
+"""Stroke metrics, defined once: settling, overshoot, steady-state band, rms error.
+
+The HIL bench and the service's stroke summaries both call these functions,
+on the plant's true speed and on the runtime's estimate alike; the formulas
+are in ``docs/metrics.md``.  Everything is judged against the stage's
+*plateau* target (:meth:`runtime.profile.SpeedProfile.plateau`), over the
+stage's *window*: from stage entry until its position-based deceleration
+begins (or the stage ends).  With ``e_k = (v_k − r) / r`` (``r`` the signed
+plateau, so ``e > 0`` means faster than the target in the direction of
+motion):
+
+* settled from sample ``k*``: the first sample from which ``|e_k| < threshold``
+  for every remaining sample of the window (python-control's ``step_info``
+  convention); ``settling_s = t[k*] − t[0]``;
+* ``overshoot_pct = max(0, max_{k ≥ k_r} e_k) · 100``, with ``k_r`` the first
+  sample with ``e_k ≤ 0`` (the speed has reached the target): ``k_r = 0`` for
+  a stage entered at or below its target (FA from rest, FR from the BL speed,
+  as in ``step_info``), while a stage entered faster than its plateau (BL
+  from DT's 20 mm/s) does not count its entry speed, only a rebound after it
+  came down; a speed faster than the target throughout has overshoot 0 (its
+  excess shows as unsettled or in the steady band and the rms error);
+* ``steady_min_pct``, ``steady_max_pct``: min and max of ``e_k · 100`` over
+  ``k ≥ k*``;
+* ``rms_error_mm_s = sqrt(mean((v_k − r)²)) · 1000`` over the whole window
+  (samples equally weighted: the loop samples at a fixed rate).
+
+A window that never settles reports ``settled=False`` and NaN for
+``settling_s``, ``steady_min_pct`` and ``steady_max_pct``; overshoot and rms
+error are still reported.  Nothing is ever extrapolated.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from runtime.profile import SpeedProfile
+from runtime.stages import Stage
+
+DEFAULT_THRESHOLD = 0.02
+"""Settling band, as a fraction of |target| (±2 %)."""
+
+
+@dataclass(frozen=True, slots=True)
+class StageMetrics:
+    """Metrics of one stage window (see the module docstring for the formulas).
+
+    Attributes
+    ----------
+    settling_s : float
+        Time from window start to settling; NaN when not settled.
+    overshoot_pct : float
+        Peak beyond the target in the direction of motion, % of |target| (≥ 0).
+    steady_min_pct, steady_max_pct : float
+        Error band after settling, % of target (signed: + is faster); NaN when not settled.
+    rms_error_mm_s : float
+        Rms speed error over the window, mm/s.
+    settled : bool
+        Whether the speed settled within the window.
+    """
+
+    settling_s: float
+    overshoot_pct: float
+    steady_min_pct: float
+    steady_max_pct: float
+    rms_error_mm_s: float
+    settled: bool
+
+    def as_dict(self) -> dict[str, float | bool]:
+        """The metrics as a plain dict with exactly the documented keys."""
+        return asdict(self)
+
+
+NOT_MEASURED = StageMetrics(math.nan, math.nan, math.nan, math.nan, math.nan, False)
+"""Reported for a window with fewer than two samples (nothing to judge)."""
+
+
+def _as_1d(name: str, a: object, n: int | None = None) -> np.ndarray:
+    arr = np.asarray(a, dtype=float)
+    if arr.ndim != 1:
+        raise ValueError(f"{name}: expected a 1-D array, got shape {arr.shape}")
+    if n is not None and arr.shape[0] != n:
+        raise ValueError(f"{name}: expected {n} samples (like t), got {arr.shape[0]}")
+    bad = np.flatnonzero(~np.isfinite(arr))
+    if bad.size:
+        raise ValueError(f"{name}: sample {bad[0]} is not finite ({arr[bad[0]]})")
+    return arr
+
+
+def _check_time(t: np.ndarray) -> None:
+    steps = np.diff(t)
+    bad = np.flatnonzero(steps <= 0)
+    if bad.size:
+        raise ValueError(f"t: not strictly increasing at sample {bad[0] + 1} ({t[bad[0]]} then {t[bad[0] + 1]})")
+
+
+def response_metrics(
+    t: np.ndarray,
+    speed_m_s: np.ndarray,
+    target_m_s: float,
+    *,
+    threshold: float = DEFAULT_THRESHOLD,
+    min_hold_s: float = 0.0,
+) -> StageMetrics:
+    """Metrics of one window of a speed trace against a constant target.
+
+    Parameters
+    ----------
+    t : array_like
+        Sample times (s), strictly increasing; ``t[0]`` is the window start
+        (stage entry or tool contact).
+    speed_m_s : array_like
+        Speed samples (m/s, signed), same length as ``t``.
+    target_m_s : float
+        The plateau target (signed, non-zero).
+    threshold : float, optional
+        Settling band as a fraction of |target| (default 0.02).
+    min_hold_s : float, optional
+        Count as settled only if the final in-band run lasts at least this
+        long (``t[-1] − t[k*]``); 0 (default) is ``step_info``'s convention.
+
+    Returns
+    -------
+    StageMetrics
+
+    Raises
+    ------
+    ValueError
+        Naming the argument: fewer than two samples, non-finite samples,
+        mismatched lengths, time not increasing, zero target, bad threshold.
+    """
+    t = _as_1d("t", t)
+    v = _as_1d("speed_m_s", speed_m_s, t.shape[0])
+    if t.shape[0] < 2:
+        raise ValueError(f"t: a window needs at least 2 samples, got {t.shape[0]}")
+    _check_time(t)
+    if not (math.isfinite(target_m_s) and target_m_s != 0.0):
+        raise ValueError(f"target_m_s: must be finite and non-zero (percentages of it), got {target_m_s}")
+    if not 0.0 < threshold < 1.0:
+        raise ValueError(f"threshold: must lie in (0, 1), got {threshold}")
+    if not min_hold_s >= 0.0:
+        raise ValueError(f"min_hold_s: must be >= 0, got {min_hold_s}")
+
+    e = (v - target_m_s) / target_m_s
+    outside = np.flatnonzero(np.abs(e) >= threshold)
+    k = 0 if outside.size == 0 else int(outside[-1]) + 1
+    settled = k < t.shape[0] and (t[-1] - t[k]) >= min_hold_s
+    # A stage entered faster than its plateau (BL from DT's 20 mm/s) must not count its entry speed as
+    # overshoot: the peak is taken from the first sample at which the speed has come down to the target.
+    reached = np.flatnonzero(e <= 0.0)
+    overshoot = max(0.0, float(e[reached[0] :].max())) * 100.0 if reached.size else 0.0
+    rms = float(np.sqrt(np.mean((v - target_m_s) ** 2))) * 1e3
+    if not settled:
+        return StageMetrics(math.nan, overshoot, math.nan, math.nan, rms, False)
+    tail = e[k:] * 100.0
+    return StageMetrics(float(t[k] - t[0]), overshoot, float(tail.min()), float(tail.max()), rms, True)
+
+
+def stroke_slices(stage: np.ndarray) -> list[slice]:
+    """Split a multi-stroke trace into strokes: each slice starts where FA is entered.
+
+    Parameters
+    ----------
+    stage : array_like of int
+        Stage code per sample.
+
+    Returns
+    -------
+    list of slice
+        One slice per FA entry, running to the next FA entry (or the end).
+    """
+    s = np.asarray(stage)
+    fa = s == int(Stage.FA)
+    starts = np.flatnonzero(fa & ~np.concatenate(([False], fa[:-1])))
+    ends = [*starts[1:].tolist(), s.shape[0]]
+    return [slice(int(a), int(b)) for a, b in zip(starts, ends, strict=True)]
+
+
+_REPORTED = (Stage.FA, Stage.DT, Stage.BL, Stage.FR, Stage.SLUG_RETURN)
+
+
+def _run(stage: np.ndarray, code: Stage) -> tuple[int, int] | None:
+    idx = np.flatnonzero(stage == int(code))
+    if idx.size == 0:
+        return None
+    a, b = int(idx[0]), int(idx[-1]) + 1
+    if b - a != idx.size:
+        raise ValueError(f"stage: {code.name} occurs in more than one run; split strokes with stroke_slices() first")
+    return a, b
+
+
+def stroke_windows(
+    t: np.ndarray,
+    position_m: np.ndarray,
+    stage: np.ndarray,
+    profile: SpeedProfile,
+    *,
+    contact_t_s: float | None = None,
+    contact_position_m: float | None = None,
+) -> dict[str, tuple[int, int]]:
+    """Index windows ``[start, end)`` of each stage's metrics in one stroke.
+
+    Keys: ``FA``, ``DT``, ``FR``, ``SLUG_RETURN`` for the stages present, and
+    ``BL_noload`` / ``BL_load`` split at tool contact (``BL`` whole when no
+    contact is given).  A window ends where the stage's deceleration begins
+    (the first sample at or past :meth:`SpeedProfile.decel_start_m`) or where
+    the stage ends.
+
+    Raises
+    ------
+    ValueError
+        If both or a misplaced contact is given, or a stage occurs twice.
+    """
+    t = _as_1d("t", t)
+    x = _as_1d("position_m", position_m, t.shape[0])
+    s = np.asarray(stage)
+    if s.shape != t.shape:
+        raise ValueError(f"stage: expected {t.shape[0]} samples (like t), got shape {s.shape}")
+    if contact_t_s is not None and contact_position_m is not None:
+        raise ValueError("contact_t_s and contact_position_m: give one, not both")
+    out: dict[str, tuple[int, int]] = {}
+    for code in _REPORTED:
+        run = _run(s, code)
+        if run is None:
+            continue
+        a, b = run
+        start = profile.decel_start_m(code)
+        if start is not None:
+            past = x[a:b] >= start if profile.direction(code) > 0 else x[a:b] <= start
+            hit = np.flatnonzero(past)
+            if hit.size:
+                b = a + int(hit[0])
+        if code is not Stage.BL:
+            out[code.name] = (a, b)
+            continue
+        if contact_t_s is None and contact_position_m is None:
+            out["BL"] = (a, b)
+            continue
+        if contact_t_s is not None:
+            hit = np.flatnonzero(t[a:b] >= contact_t_s)
+            what = f"contact_t_s={contact_t_s}"
+        else:
+            hit = np.flatnonzero(x[a:b] >= contact_position_m)
+            what = f"contact_position_m={contact_position_m}"
+        if hit.size == 0:
+            raise ValueError(f"{what}: no BL sample reaches it (BL spans t {t[a]}..{t[b - 1]})")
+        c = a + int(hit[0])
+        out["BL_noload"] = (a, c)
+        out["BL_load"] = (c, b)
+    return out
+
+
+def stroke_metrics(
+    t: np.ndarray,
+    position_m: np.ndarray,
+    speed_m_s: np.ndarray,
+    stage: np.ndarray,
+    profile: SpeedProfile,
+    *,
+    contact_t_s: float | None = None,
+    contact_position_m: float | None = None,
+    threshold: float = DEFAULT_THRESHOLD,
+    min_hold_s: float = 0.0,
+) -> dict[str, StageMetrics]:
+    """Metrics of every stage of one stroke.
+
+    Parameters
+    ----------
+    t, position_m, speed_m_s : array_like
+        Sample times (s), slide position (m, up from BDC) and the speed to
+        judge (m/s; the plant's true speed or the runtime's estimate).
+    stage : array_like of int
+        Stage code per sample (the stage the runtime was in).
+    profile : SpeedProfile
+        Gives the plateau targets and where decelerations begin.
+    contact_t_s, contact_position_m : float, optional
+        Tool contact in BL, as a time or as a position (one of them): BL is
+        then reported as ``BL_noload`` (BL entry → contact) and ``BL_load``
+        (contact → BL end).
+    threshold, min_hold_s : float, optional
+        As in :func:`response_metrics`.
+
+    Returns
+    -------
+    dict of str to StageMetrics
+        Keyed as in :func:`stroke_windows`; a window of fewer than two
+        samples gives :data:`NOT_MEASURED`.
+    """
+    t = _as_1d("t", t)
+    v = _as_1d("speed_m_s", speed_m_s, t.shape[0])
+    _check_time(t)
+    windows = stroke_windows(
+        t, position_m, stage, profile, contact_t_s=contact_t_s, contact_position_m=contact_position_m
+    )
+    out: dict[str, StageMetrics] = {}
+    for key, (a, b) in windows.items():
+        code = Stage[key.split("_")[0]] if key.startswith("BL") else Stage[key]
+        if b - a < 2:
+            out[key] = NOT_MEASURED
+            continue
+        out[key] = response_metrics(t[a:b], v[a:b], profile.plateau(code), threshold=threshold, min_hold_s=min_hold_s)
+    return out
