@@ -119,18 +119,27 @@ def report(r: dict[str, np.ndarray]) -> None:
         f"{'ctl rms':>8} {'overshoot':>10} | command range"
     )
     print(f"{'':<6} {'':>6} | {'mm/s':>8} {'':>7} {'mm/s':>7} | {'mm/s':>8} {'mm/s':>7} | {'mm/s':>8} {'mm/s':>10} |")
-    for i, name in enumerate(names):
-        m = r["stage"] == i
+    windows = [(n, r["stage"] == i) for i, n in enumerate(names)]
+    bl = r["stage"] == 2
+    if bl.any():
+        # BL without the tool contact and the breakthrough: the middle half of its duration
+        t0, t1 = r["t"][bl][0], r["t"][bl][-1]
+        windows.append(("BL mid", bl & (r["t"] > t0 + 0.25 * (t1 - t0)) & (r["t"] < t1 - 0.25 * (t1 - t0))))
+    fr = r["stage"] == 3
+    if fr.any():
+        # FR without its first 100 ms (the fall after the main cylinder is released)
+        windows.append(("FR>0.1", fr & (r["t"] > r["t"][fr][0] + 0.1)))
+    for name, m in windows:
         if not m.any():
             print(f"{name:<6} (not reached)")
             continue
         t, vt, ve, vr, tg = r["t"][m], r["v_true"][m], r["v_est"][m], r["v_raw"][m], r["target"][m]
         e_est = ve - vt
         lag = _lag(t, ve, r["t"], r["v_true"])
-        sign = 1.0 if name != "FR" else -1.0
+        sign = -1.0 if name.startswith("FR") else 1.0
         over = float(np.max(sign * (vt - tg)))
-        cmd = r["mA"][m] if name == "BL" else r["rpm"][m]
-        unit = "mA" if name == "BL" else "rpm"
+        cmd = r["mA"][m] if name.startswith("BL") else r["rpm"][m]
+        unit = "mA" if name.startswith("BL") else "rpm"
         print(
             f"{name:<6} {t[-1] - t[0]:6.3f} | {np.sqrt(np.mean(e_est**2)) * 1e3:8.3f} {lag * 1e3:7.2f} "
             f"{np.max(np.abs(e_est)) * 1e3:7.2f} | {np.sqrt(np.mean((vr - vt) ** 2)) * 1e3:8.3f} "
