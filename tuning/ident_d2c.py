@@ -28,7 +28,7 @@ from tuning.arx import ArxModel
 ZERO_POLE_TOL = 1e-10
 #: Relative imaginary part below which an eigenvalue counts as real.
 REAL_TOL = 1e-9
-#: Largest acceptable relative error estimate of scipy's matrix logarithm.
+#: Largest acceptable relative error of expm(logm(M)) against M.
 LOGM_TOL = 1e-8
 #: Leading polynomial coefficients smaller than this, relative to the largest, are dropped.
 TRIM_TOL = 1e-10
@@ -117,12 +117,15 @@ def d2c_zoh(model: ArxModel) -> ContinuousTF:
     M[:n, :n] = Phi
     M[:n, n:] = Gam
     M[n, n] = 1.0
-    # disp=False: scipy would print a warning for any error estimate above 1e-14 or so;
-    # the estimate is judged here instead.
-    logM, err = linalg.logm(M, disp=False)
-    if not np.isfinite(err) or err > LOGM_TOL:
+    with warnings.catch_warnings():
+        # scipy warns about its own error estimate (even at 1e-13); judged below instead, by
+        # checking that the logarithm exponentiates back to M.
+        warnings.simplefilter("ignore", RuntimeWarning)
+        logM = linalg.logm(M)
+    back_err = np.linalg.norm(linalg.expm(logM) - M) / np.linalg.norm(M)
+    if not back_err <= LOGM_TOL:
         raise D2CError(
-            f"ARX({model.na},{model.nb},{model.nk}): matrix logarithm inaccurate (error estimate {err:.3g})"
+            f"ARX({model.na},{model.nb},{model.nk}): matrix logarithm inaccurate (expm(logm) error {back_err:.3g})"
         )
     if np.iscomplexobj(logM):
         if np.max(np.abs(logM.imag)) > 1e-8 * max(1.0, np.max(np.abs(logM.real))):

@@ -23,6 +23,11 @@ COLUMNS = ("t_s", "u_mA", "y_m")
 #: anything larger means samples were dropped (write them as empty fields instead).
 SAMPLING_TOLERANCE = 0.01
 
+#: Missing samples written between two experiments of one record (``fbpress excite
+#: --passes``): more than the longest lag ``fbpress identify`` accepts (nk + nb − 1 ≤ 39), so
+#: no regression row can mix two experiments.
+GAP_ROWS = 64
+
 #: ``scipy.signal.decimate`` with its default order-8 Chebyshev filter is only well
 #: behaved up to a factor of about 13; larger factors are split into stages.
 MAX_DECIMATION_STAGE = 13
@@ -204,29 +209,37 @@ def decimate(rec: Record, k: int) -> Record:
     forwards and backwards so it adds no phase lag), in stages of at most 13.  Both signals
     go through the same filter, so the input-output relation is kept in the pass band.
 
+    A filter cannot run through a missing sample, so a record with gaps (several excite
+    passes, a missed sample) is decimated stretch by stretch — each maximal run where both
+    ``u`` and ``y`` are measured — and the stretches are joined again with
+    :data:`GAP_ROWS` missing samples, so no regression row spans two of them.  Stretches
+    too short for the filter are dropped.
+
     Raises
     ------
     RecordError
-        If the record has missing samples (a filter cannot run through a gap) or becomes
-        too short.
+        If no stretch is long enough to decimate.
     """
     stages = decimation_stages(k)
     if not stages:
         return rec
-    for name, v in (("u_mA", rec.u), ("y_m", rec.y)):
-        gap = np.flatnonzero(np.isnan(v))
-        if gap.size:
-            raise RecordError(
-                f"{rec.source}: {name} is missing at sample {gap[0]} (t_s = {rec.t_s[gap[0]]:.6g}); "
-                "--decimate needs a record without gaps"
-            )
-    u, y = rec.u, rec.y
-    for f in stages:
-        # filtfilt pads with 3*(order+1) samples; below that the call fails obscurely.
-        if u.size <= 27 * f:
-            raise RecordError(f"{rec.source}: {rec.n} samples are too few to decimate by {k}")
-        u = signal.decimate(u, f, zero_phase=True)
-        y = signal.decimate(y, f, zero_phase=True)
+    parts: list[tuple[np.ndarray, np.ndarray]] = []
+    ok = np.isfinite(rec.u) & np.isfinite(rec.y)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(np.int8), [0]])))
+    for a, b in zip(edges[::2], edges[1::2], strict=True):
+        u, y = rec.u[a:b], rec.y[a:b]
+        # filtfilt pads with 3*(order+1) = 27 samples per stage; shorter input fails obscurely.
+        if any(u.size // int(np.prod(stages[:i])) <= 27 * f for i, f in enumerate(stages)):
+            continue
+        for f in stages:
+            u = signal.decimate(u, f, zero_phase=True)
+            y = signal.decimate(y, f, zero_phase=True)
+        parts.append((u, y))
+    if not parts:
+        raise RecordError(f"{rec.source}: no stretch of {rec.n} samples is long enough to decimate by {k}")
+    gap = np.full(GAP_ROWS, np.nan)
+    u = np.concatenate([x for i, (pu, _) in enumerate(parts) for x in ((gap, pu) if i else (pu,))])
+    y = np.concatenate([x for i, (_, py) in enumerate(parts) for x in ((gap, py) if i else (py,))])
     return Record(
         t_s=rec.t_s[0] + rec.Ts * k * np.arange(u.size),
         u=u,

@@ -99,26 +99,50 @@ def free_responses(model: ArxModel, n_samples: int) -> np.ndarray:
 def simulate_fit(model: ArxModel, u, y) -> FitResult:
     """Simulation fit with the initial state estimated by least squares.
 
-    Missing ``y`` samples are left out of the state estimate and of the fit.  The input
-    must be complete (a simulation cannot run through a gap in ``u``).
+    A record may hold several experiments separated by missing samples (``fbpress excite
+    --passes``): the simulation runs separately over each stretch where ``u`` is complete,
+    each with its own estimated initial state (a simulation cannot run through a gap in
+    ``u``).  Missing ``y`` samples are left out of the state estimates and of the fit.
+    Stretches shorter than the model's state count plus one are skipped.
     """
     u = np.asarray(u, dtype=float)
     y = np.asarray(y, dtype=float)
-    nan = np.full(y.size, np.nan)
-    gap = np.flatnonzero(~np.isfinite(u))
-    if gap.size:
-        return FitResult(math.nan, nan, f"u is missing at sample {gap[0]}: cannot simulate through a gap")
+    y_sim = np.full(y.size, np.nan)
+    n = max_lag(model.na, model.nb, model.nk)
+    used = 0
+    for a, b in runs(np.isfinite(u)):
+        if b - a <= n:
+            continue
+        seg, note = _simulate_segment(model, u[a:b], y[a:b])
+        if note:
+            return FitResult(math.nan, np.full(y.size, np.nan), note)
+        y_sim[a:b] = seg
+        used += 1
+    if not used:
+        return FitResult(math.nan, y_sim, "no stretch of complete input long enough to simulate")
+    return FitResult(fit_percent(y, y_sim), y_sim)
+
+
+def _simulate_segment(model: ArxModel, u: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, str]:
     with np.errstate(over="ignore", invalid="ignore"):
         forced = simulate(model, u)
         free = free_responses(model, u.size)
-        ok = np.isfinite(y) & np.isfinite(forced) & np.all(np.isfinite(free), axis=1)
-        if not np.all(ok | ~np.isfinite(y)):
-            return FitResult(math.nan, nan, "simulation diverges (unstable model)")
-        if free.shape[1]:
+        measured = np.isfinite(y)
+        ok = measured & np.isfinite(forced) & np.all(np.isfinite(free), axis=1)
+        if np.any(measured & ~ok):
+            return forced, "simulation diverges (unstable model)"
+        if free.shape[1] and ok.any():
             x0, *_ = np.linalg.lstsq(free[ok], (y - forced)[ok], rcond=None)
             y_sim = forced + free @ x0
         else:
             y_sim = forced
     if not np.all(np.isfinite(y_sim[ok])):
-        return FitResult(math.nan, nan, "simulation diverges (unstable model)")
-    return FitResult(fit_percent(y, y_sim), y_sim)
+        return y_sim, "simulation diverges (unstable model)"
+    return y_sim, ""
+
+
+def runs(mask) -> list[tuple[int, int]]:
+    """``[(start, stop), ...]`` of the maximal runs of True in ``mask`` (stop exclusive)."""
+    m = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
+    edges = np.flatnonzero(np.diff(m.astype(np.int8)))
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))

@@ -88,17 +88,29 @@ def test_estimated_initial_state_explains_a_record_cut_mid_motion(record):
     assert zero_ic < 99.0  # without it, the free oscillation from the cut is unexplained
 
 
-def test_missing_output_samples_are_skipped_and_missing_input_is_reported(record):
+def test_missing_output_samples_are_skipped(record):
     Ts, u, y = record
     m = arx.fit_arx(u, y, 2, 2, 1, Ts)
     y_gap = y.copy()
     y_gap[500:510] = np.nan
     sim = ident_fit.simulate_fit(m, u, y_gap)
     assert math.isfinite(sim.fit_pct) and np.isfinite(sim.y_hat[505])
-    u_gap = u.copy()
-    u_gap[7] = np.nan
-    sim = ident_fit.simulate_fit(m, u_gap, y)
-    assert math.isnan(sim.fit_pct) and "sample 7" in sim.note
+
+
+def test_experiments_separated_by_missing_input_are_simulated_separately(record):
+    Ts, u, _ = record
+    B, A = ident_signals.eq18_discrete(Ts)
+    m = arx.ArxModel(2, 2, 1, A, B, Ts, J=0.0, L=1, cond=1.0, first_row=2)
+    # Two records, the second cut mid-motion, joined by a gap: each needs its own initial state.
+    y1 = ident_signals.arx_record(B, A, u[:500])
+    y2 = ident_signals.arx_record(B, A, u)[700:]
+    gap = np.full(64, np.nan)
+    uu, yy = np.r_[u[:500], gap, u[700:]], np.r_[y1, gap, y2]
+    sim = ident_fit.simulate_fit(m, uu, yy)
+    assert sim.fit_pct == pytest.approx(100.0, abs=1e-6)
+    assert np.all(np.isnan(sim.y_hat[500:564]))
+    assert ident_fit.runs(np.isfinite(uu)) == [(0, 500), (564, 564 + 500)]
+    assert math.isnan(ident_fit.simulate_fit(m, np.full(10, np.nan), np.zeros(10)).fit_pct)
 
 
 def test_a_diverging_simulation_is_not_a_number_but_a_note():

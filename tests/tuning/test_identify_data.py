@@ -71,8 +71,17 @@ def test_decimation_stages_and_errors():
     assert np.prod(ident_data.decimation_stages(169)) == 169
     with pytest.raises(ValueError, match="17"):
         ident_data.decimation_stages(17)
-    rec = ident_data.from_arrays(np.r_[np.zeros(500), np.nan, np.zeros(499)], np.zeros(1000), 0.01)
-    with pytest.raises(ident_data.RecordError, match="sample 500"):
-        ident_data.decimate(rec, 2)
-    with pytest.raises(ident_data.RecordError, match="too few"):
+    with pytest.raises(ident_data.RecordError, match="long enough"):
         ident_data.decimate(ident_data.from_arrays(np.zeros(100), np.zeros(100), 0.01), 10)
+
+
+def test_decimation_keeps_experiments_apart():
+    t = np.arange(1000) * 0.01
+    u = np.sin(2 * np.pi * 0.5 * t)
+    u[600] = np.nan  # two stretches: 0..599 and 601..999
+    d = ident_data.decimate(ident_data.from_arrays(u, u.copy(), 0.01), 2)
+    assert d.n == 300 + ident_data.GAP_ROWS + 200
+    assert np.all(np.isnan(d.u[300 : 300 + ident_data.GAP_ROWS]))
+    assert np.all(np.isfinite(d.u[:300])) and np.all(np.isfinite(d.u[-200:]))
+    # Each stretch filtered on its own: no ringing from a step into the gap.
+    np.testing.assert_allclose(d.u[-150:-50], np.sin(2 * np.pi * 0.5 * t[601::2])[50:150], atol=0.015)
