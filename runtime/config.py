@@ -1,0 +1,209 @@
+"""The runtime's one config schema, and loading it with errors that point at file and key.
+
+Each module owns the model of its own section (the PID its gains, the stage
+machine its thresholds, ...); this module composes them into
+:class:`PressConfig`.  Every field has a documented default, so an empty file
+is a valid config equal to the built-in defaults (which ``config/press.toml``
+spells out).  Unknown keys are errors everywhere (``extra="forbid"``).
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from runtime.estimator import EstimatorConfig
+from runtime.fuzzy import FuzzyConfig
+from runtime.phased import PhasedPidConfig
+from runtime.profile import ProfileConfig
+from runtime.stages import StageConfig
+from runtime.supervision import SupervisionConfig
+from runtime.telemetry import TelemetryConfig
+
+
+class PlcConfig(BaseModel):
+    """Where the S7-1200 is and how hard to try talking to it."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    host: str = Field("127.0.0.1", description="PLC IP address (the soft-PLC binds loopback by default)")
+    port: int = Field(102, ge=1, le=65535, description="ISO-on-TCP port (102 on a real PLC)")
+    rack: int = Field(0, ge=0, le=7, description="S7-1200: rack 0")
+    slot: int = Field(1, ge=0, le=31, description="S7-1200: slot 1")
+    db_plc_to_pc: int = Field(10, ge=1, le=65535, description="DB number of the plc_to_pc block")
+    db_pc_to_plc: int = Field(11, ge=1, le=65535, description="DB number of the pc_to_plc block")
+    io_timeout_s: float = Field(
+        0.02, ge=0.001, le=5.0,
+        description="bound on each read/write (socket timeout; python-snap7's own knobs do nothing)",
+    )
+    connect_timeout_s: float = Field(1.0, ge=0.01, le=30.0, description="bound on TCP connect + S7 handshake")
+    reconnect_initial_s: float = Field(0.05, ge=0.001, le=10.0, description="first reconnect back-off")
+    reconnect_max_s: float = Field(1.0, ge=0.001, le=60.0, description="longest reconnect back-off (doubling)")
+
+    @model_validator(mode="after")
+    def _backoff(self) -> PlcConfig:
+        if self.reconnect_initial_s > self.reconnect_max_s:
+            raise ValueError("reconnect_initial_s must not exceed reconnect_max_s")
+        if self.db_plc_to_pc == self.db_pc_to_plc:
+            raise ValueError("db_plc_to_pc and db_pc_to_plc must be different DBs")
+        return self
+
+
+class LoopConfig(BaseModel):
+    """The fixed-rate cycle."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    rate_hz: float = Field(500.0, ge=100.0, le=1000.0, description="cycle rate (paper: 500 Hz class)")
+    sched_fifo: bool = Field(False, description="request SCHED_FIFO (needs CAP_SYS_NICE or systemd's CPUScheduling*)")
+    sched_priority: int = Field(80, ge=1, le=99, description="SCHED_FIFO priority")
+    cpu_affinity: list[int] | None = Field(None, description="pin the process to these CPUs (None = leave alone)")
+    gc_freeze: bool = Field(True, description="gc.freeze() after start-up and no collection inside a stroke")
+    lock_memory: bool = Field(False, description="mlockall() after start-up (needs LimitMEMLOCK)")
+    switch_interval_s: float = Field(
+        0.0005, ge=1e-5, le=0.05, description="sys.setswitchinterval: bounds how long the writer thread holds the GIL"
+    )
+
+
+class LoggingConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    format: Literal["auto", "json", "console"] = Field("auto", description="json under systemd, console on a tty")
+    level: Literal["debug", "info", "warning", "error"] = Field("info", description="minimum level")
+
+
+class PressConfig(BaseModel):
+    """The whole runtime config (``config/press.toml``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    plc: PlcConfig = Field(default_factory=PlcConfig)
+    loop: LoopConfig = Field(default_factory=LoopConfig)
+    stages: StageConfig = Field(default_factory=StageConfig)
+    profile: ProfileConfig = Field(default_factory=ProfileConfig)
+    estimator: EstimatorConfig = Field(default_factory=EstimatorConfig)
+    control: PhasedPidConfig = Field(default_factory=PhasedPidConfig)
+    bl_controller: Literal["pid", "fuzzy"] = Field(
+        "pid", description="controller for BL: the phased PID's BL gains, or the fuzzy-adaptive PID"
+    )
+    fuzzy: FuzzyConfig = Field(default_factory=FuzzyConfig)
+    supervision: SupervisionConfig = Field(default_factory=SupervisionConfig)
+    telemetry: TelemetryConfig = Field(default_factory=TelemetryConfig)
+    logging: LoggingConfig = Field(default_factory=LoggingConfig)
+
+
+class ConfigError(ValueError):
+    """A config file that cannot be used; ``errors`` lists ``FILE: key: reason`` lines."""
+
+    def __init__(self, errors: list[str]) -> None:
+        self.errors = errors
+        super().__init__("\n".join(errors))
+
+
+def format_validation_error(source: str, exc: ValidationError) -> list[str]:
+    """Turn a pydantic error into ``source: dotted.key: reason`` lines, one per problem."""
+    lines = []
+    for e in exc.errors(include_url=False):
+        key = ".".join(str(p) for p in e["loc"]) or "(top level)"
+        msg = e["msg"]
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key"
+        lines.append(f"{source}: {key}: {msg}")
+    return lines
+
+
+def parse_config(data: dict, source: str = "<config>") -> PressConfig:
+    """Validate an already-parsed TOML document."""
+    try:
+        return PressConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(source, exc)) from None
+
+
+def load_config(path: str | Path | None = None) -> PressConfig:
+    """Load and validate a config file; ``None`` gives the built-in defaults.
+
+    Raises
+    ------
+    ConfigError
+        Unreadable file, TOML syntax error (with line and column) or any
+        schema violation — all of them, each with file, key and reason.
+    """
+    if path is None:
+        return PressConfig()
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError([f"{p}: cannot read: {exc}"]) from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError([f"{p}: TOML syntax: {exc}"]) from None
+    return parse_config(data, str(p))
+
+
+def _toml_value(v):
+    from enum import Enum
+
+    if isinstance(v, Path):
+        return str(v)
+    if isinstance(v, Enum):
+        return v.value
+    if isinstance(v, tuple):
+        return [_toml_value(x) for x in v]
+    if isinstance(v, list):
+        return [_toml_value(x) for x in v]
+    if isinstance(v, float):
+        return float(f"{v:.12g}")  # 1914.9999999999998 -> 1915.0 in the written file
+    return v
+
+
+def _emit(model: BaseModel, doc, path: list[str]) -> None:
+    import tomlkit
+
+    scalars, tables = [], []
+    for name, info in type(model).model_fields.items():
+        value = getattr(model, name)
+        (tables if isinstance(value, BaseModel) else scalars).append((name, info, value))
+    target = doc
+    for name, info, value in scalars:
+        desc = (info.description or "").strip()
+        if value is None:
+            target.add(tomlkit.comment(f"{name} = (unset)  # {desc}" if desc else f"{name} = (unset)"))
+            continue
+        if isinstance(value, list) and value and isinstance(value[0], BaseModel):
+            aot = tomlkit.aot()
+            for item in value:
+                t = tomlkit.table()
+                _emit(item, t, [*path, name])
+                aot.append(t)
+            target.add(name, aot)
+            continue
+        item = tomlkit.item(_toml_value(value))
+        if desc:
+            item.comment(desc)
+        target.add(name, item)
+    for name, info, value in tables:
+        t = tomlkit.table()
+        if info.description:
+            t.add(tomlkit.comment(info.description))
+        _emit(value, t, [*path, name])
+        target.add(name, t)
+
+
+def defaults_toml(config: PressConfig | None = None) -> str:
+    """The config (default: the built-in defaults) as a commented TOML document.
+
+    ``config/press.toml`` is this output; a test keeps the two identical in content.
+    """
+    import tomlkit
+
+    doc = tomlkit.document()
+    doc.add(tomlkit.comment("fbpress runtime config. Every key is optional; shown values are the defaults."))
+    doc.add(tomlkit.comment("Validate with: fbpress check-config FILE. Units are SI unless the key names another."))
+    _emit(config or PressConfig(), doc, [])
+    return tomlkit.dumps(doc)

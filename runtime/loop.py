@@ -1,0 +1,427 @@
+"""The fixed-rate control loop: read → supervise → stage → update → write → record.
+
+This is ros2_control's loop for one press.  Each cycle, top to bottom:
+
+1. **read** the ``plc_to_pc`` block (one request) into SI state;
+2. **estimate** the slide speed from the position sample;
+3. **supervise** the data and the timing (fault code, ``NONE`` if healthy);
+4. **stage machine** step: K_s for this cycle, every transition logged with
+   its cause; controller switching happens here, at the cycle boundary;
+5. **update** the phased controller (pump rpm or YB1 mA) toward the profile's
+   target speed — or the safe output when not in a motion stage;
+6. **write** the ``pc_to_plc`` block (one request);
+7. **record** the cycle in the telemetry ring; hand a finished stroke to the
+   writer thread.
+
+Deadlines are absolute (``t0 + k·period``), so jitter never accumulates; the
+measured period, not the nominal one, goes to the estimator and controllers.
+A link failure ends the cycle in FAULT with the safe output (written as soon
+as the link allows); reconnection happens between cycles, with bounded
+back-off, never inside one.  After any fault, motion resumes only after a PLC
+reset and a new ``cycle_start`` (the stage machine enforces it).
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import os
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import structlog
+
+from runtime.clock import Clock
+from runtime.config import PressConfig
+from runtime.estimator import VelocityEstimator
+from runtime.faults import FaultCode
+from runtime.hardware import PressCommand, PressHardware
+from runtime.link import Link, LinkError, LinkProtocolError, LinkTimeoutError
+from runtime.phased import PhasedController
+from runtime.profile import SpeedProfile
+from runtime.stages import MOTION_STAGES, Stage, StageInputs, StageMachine, k_s
+from runtime.supervision import Supervisor
+from runtime.telemetry import Ring, StrokeWriter
+
+_STAGE_NAME = {Stage.FA: "FA", Stage.DT: "DT", Stage.BL: "BL", Stage.FR: "FR", Stage.SLUG_RETURN: "FR"}
+
+Observer = Callable[["ControlLoop"], None]
+
+
+@dataclass
+class LoopStats:
+    """Counters the service reports (and the bench and tests read)."""
+
+    cycles: int = 0
+    late_cycles: int = 0  # started more than one period after their deadline
+    strokes: int = 0
+    faults: list[tuple[float, int, str]] = field(default_factory=list)  # (t, code, cause)
+    transitions: int = 0
+    reconnects: int = 0
+    compute_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per-cycle compute, filled at the end
+
+
+def _link_fault(exc: LinkError) -> FaultCode:
+    if isinstance(exc, LinkTimeoutError):
+        return FaultCode.LINK_TIMEOUT
+    if isinstance(exc, LinkProtocolError):
+        return FaultCode.LINK_PROTOCOL
+    return FaultCode.LINK_DOWN
+
+
+class ControlLoop:
+    """The runtime's cycle, over any :class:`~runtime.link.Link` and :class:`~runtime.clock.Clock`.
+
+    Parameters
+    ----------
+    config : PressConfig
+        The validated config.
+    link : Link
+        S7 link in production, the soft-PLC's lockstep link in tests and the bench.
+    clock : Clock
+        Wall clock in production, simulated clock in lockstep.
+    observer : callable, optional
+        Called after every cycle with the loop (the bench records the plant's
+        true speed through it).  None in production.
+    bl_controller : StageController, optional
+        Overrides the BL controller (else built from ``config.bl_controller``).
+    """
+
+    def __init__(
+        self,
+        config: PressConfig,
+        link: Link,
+        clock: Clock,
+        *,
+        observer: Observer | None = None,
+        bl_controller=None,
+    ) -> None:
+        self.log = structlog.get_logger("fbpress.loop")
+        self.clock = clock
+        self.link = link
+        self.observer = observer
+        self.hw = PressHardware(link)
+        self.cmd = PressCommand()
+        self.inputs = StageInputs()
+        self.ring = Ring(config.telemetry.ring_cycles)
+        self.stats = LoopStats()
+        self._stop_requested = False
+        self._pending_config: PressConfig | None = None
+        self._bl_override = bl_controller
+        self._apply_config(config)
+        self.machine = StageMachine(config.stages)
+        self.writer = StrokeWriter(self.ring, config.telemetry, summarize=self._summarize)
+        self._compute = np.zeros(config.telemetry.ring_cycles, dtype=np.float32)
+
+    # ------------------------------------------------------------------
+    # configuration (initial, and live reload at IDLE)
+    # ------------------------------------------------------------------
+    def _apply_config(self, config: PressConfig) -> None:
+        self.cfg = config
+        self.period = 1.0 / config.loop.rate_hz
+        self.estimator = VelocityEstimator(config.estimator)
+        self.profile = SpeedProfile(config.profile)
+        self.supervisor = Supervisor(config.supervision)
+        bl = self._bl_override
+        if bl is None and config.bl_controller == "fuzzy":
+            from runtime.fuzzy_pid import FuzzyPid
+
+            bl = FuzzyPid(config.control.BL, config.fuzzy)
+        self.controller = PhasedController(config.control, bl_controller=bl)
+
+    def request_reload(self, config: PressConfig) -> None:
+        """Apply ``config`` at the next IDLE (between strokes), never mid-stroke."""
+        self._pending_config = config
+
+    def request_stop(self) -> None:
+        """Finish the current cycle, write safe outputs, disconnect (signal-safe)."""
+        self._stop_requested = True
+
+    # ------------------------------------------------------------------
+    # run
+    # ------------------------------------------------------------------
+    def start(self) -> None:
+        """Start-up: scheduling, writer thread, first connection, then freeze the heap."""
+        self._realtime_setup()
+        self.writer.start()
+        self._connect(first=True)
+        t0 = self.clock.now()
+        self._t0 = t0
+        self._deadline = t0
+        self._last_t = t0
+        self._stroke_first = -1
+        self._next_reconnect = t0
+        self._backoff = self.cfg.plc.reconnect_initial_s
+        if self.cfg.loop.gc_freeze:
+            gc.collect()
+            gc.freeze()
+        gc.disable()
+
+    def run(self, strokes: int | None = None, duration_s: float | None = None) -> LoopStats:
+        """Run cycles until ``strokes`` strokes completed, ``duration_s`` passed, or a stop request."""
+        self.start()
+        t0 = self._t0
+        try:
+            while not self._stop_requested:
+                if strokes is not None and self.stats.strokes >= strokes:
+                    break
+                if duration_s is not None and self._deadline - t0 >= duration_s:
+                    break
+                self.cycle()
+                self._deadline += self.period
+                now = self.clock.now()
+                if now > self._deadline + self.period:
+                    # Hopelessly behind (e.g. a reconnect attempt blocked):
+                    # re-anchor instead of firing a burst of catch-up cycles.
+                    self._deadline = now
+                self.clock.sleep_until(self._deadline)
+        finally:
+            gc.enable()
+            self._shutdown()
+        n = min(self.stats.cycles, len(self._compute))
+        self.stats.compute_s = self._compute[:n].astype(np.float64)
+        return self.stats
+
+    # ------------------------------------------------------------------
+    # one cycle
+    # ------------------------------------------------------------------
+    def cycle(self) -> None:
+        """One read → update → write pass (public for tests that single-step)."""
+        clock, cmd, inp = self.clock, self.cmd, self.inputs
+        t_start = clock.now()
+        lateness = t_start - self._deadline
+        dt = t_start - self._last_t if self.stats.cycles else self.period
+        self._last_t = t_start
+        io_s = 0.0
+        fault = self.supervisor.check_timing(lateness, self.period)
+        if lateness > self.period:
+            self.stats.late_cycles += 1
+
+        # 1. read
+        state = self.hw.state
+        link_ok = self.link.connected
+        if not link_ok:
+            fault = fault or FaultCode.LINK_DOWN
+            self._maybe_reconnect(t_start)
+        else:
+            t_io = clock.now()
+            try:
+                state = self.hw.read()
+            except LinkError as exc:
+                link_ok = False
+                fault = _link_fault(exc)
+                self._on_link_lost(t_start, exc)
+            except ValueError:
+                fault = FaultCode.LINK_PROTOCOL
+            io_s += clock.now() - t_io
+
+        # 2. estimate (only on fresh data; a bad dt would be a fault below)
+        speed = self.estimator.speed_m_s
+        if link_ok and dt > 0 and math.isfinite(state.position_m):
+            speed = self.estimator.update(state.position_m, dt)
+
+        # 3. supervise
+        if link_ok and not fault:
+            fault = self.supervisor.check_data(state, speed, self._target, dt)
+
+        # 4. stage machine (switching at the cycle boundary)
+        inp.t_s = t_start - self._t0
+        inp.position_m = state.position_m if math.isfinite(state.position_m) else 0.0
+        inp.speed_m_s = speed
+        inp.auto_mode = state.auto_mode
+        inp.cycle_start = state.cycle_start
+        inp.slug_detected = state.slug_detected
+        inp.estop = state.estop
+        inp.fault_latched = state.fault_latched
+        inp.pc_watchdog_tripped = state.pc_watchdog_tripped
+        inp.fault_reset = state.fault_reset
+        inp.supervision_fault = fault
+        res = self.machine.step(inp)
+        stage = res.stage
+        if res.transitioned:
+            self._on_transition(res)
+
+        # 5. update
+        if stage in MOTION_STAGES and not fault:
+            name = _STAGE_NAME[stage]
+            target = self.profile.target(stage, state.position_m, res.time_in_stage_s)
+            try:
+                out = self.controller.update(name, target, speed, dt)
+                cmd.pump_rpm, cmd.valve_mA = out.pump_rpm, out.valve_mA
+                cmd.k_fa, cmd.k_dt, cmd.k_bl, cmd.k_fr = k_s(stage)
+                cmd.controller_active = True
+                cmd.fault_code = 0
+            except ValueError:
+                self._target = 0.0
+                cmd.make_safe(FaultCode.INTERNAL)
+                self.controller.update(None, 0.0, 0.0, dt)
+            else:
+                self._target = target
+        else:
+            self._target = 0.0
+            self.controller.update(None, 0.0, 0.0, dt)
+            cmd.make_safe(res.fault_code if stage in (Stage.FAULT, Stage.HALT) else fault)
+        cmd.stage = int(stage)
+        cmd.stroke_count = self.stats.strokes
+
+        # 6. write
+        if link_ok:
+            t_io = clock.now()
+            try:
+                self.hw.write(cmd)
+            except LinkError as exc:
+                self._on_link_lost(t_start, exc)
+            io_s += clock.now() - t_io
+
+        # 7. record
+        self._record(t_start, stage, state, speed, dt, io_s)
+        if self.observer is not None:
+            self.observer(self)
+
+    # ------------------------------------------------------------------
+    _target = 0.0
+
+    def _record(self, t_start, stage, state, speed, dt, io_s) -> None:
+        r = self.ring.slot()
+        r["t_s"] = t_start - self._t0
+        r["stage"] = int(stage)
+        r["position_m"] = state.position_m
+        r["speed_est_m_s"] = speed
+        r["target_m_s"] = self._target
+        r["pump_rpm"] = self.cmd.pump_rpm
+        r["valve_mA"] = self.cmd.valve_mA
+        r["main_pressure_Pa"] = state.main_pressure_Pa
+        r["fast_pressure_Pa"] = state.fast_pressure_Pa
+        r["supply_pressure_Pa"] = state.supply_pressure_Pa
+        r["period_s"] = dt
+        compute = self.clock.now() - t_start - io_s
+        r["compute_s"] = compute
+        r["io_s"] = io_s
+        r["fault_code"] = self.cmd.fault_code
+        self._compute[self.stats.cycles % len(self._compute)] = compute
+        self.ring.commit()
+        self.stats.cycles += 1
+
+    def _on_transition(self, res) -> None:
+        self.stats.transitions += 1
+        src, dst = res.source, res.stage
+        if dst == Stage.FA:
+            self._stroke_first = self.ring.cursor
+        elif dst == Stage.IDLE and src == Stage.FR and self._stroke_first >= 0:
+            self.stats.strokes += 1
+            # +1: the cycle that landed the slide is recorded after this call
+            self.writer.stroke_done(self.stats.strokes, self._stroke_first, self.ring.cursor + 1)
+            self._stroke_first = -1
+            if self._pending_config is not None:
+                self._reload_now()
+            # Between strokes: young-generation collection only, never mid-stroke.
+            gc.collect(0)
+        elif dst in (Stage.FAULT, Stage.HALT):
+            self._stroke_first = -1
+            self.stats.faults.append((res.time_in_stage_s, int(res.fault_code), res.cause))
+        elif dst == Stage.IDLE and self._pending_config is not None:
+            self._reload_now()
+        self.log.info(
+            "stage_transition",
+            source=src.name,
+            target=dst.name,
+            cause=res.cause,
+            fault_code=int(res.fault_code),
+            position_mm=round(self.inputs.position_m * 1e3, 3),
+            speed_mm_s=round(self.inputs.speed_m_s * 1e3, 2),
+        )
+
+    def _reload_now(self) -> None:
+        cfg, self._pending_config = self._pending_config, None
+        speed, pos = self.estimator.speed_m_s, self.estimator.position_m
+        self._apply_config(cfg)
+        self.estimator.reset(pos, speed)
+        self.log.info("config_applied", at="IDLE")
+
+    # ------------------------------------------------------------------
+    # link supervision (between cycles)
+    # ------------------------------------------------------------------
+    def _connect(self, first: bool = False) -> bool:
+        try:
+            self.link.connect()
+        except LinkError as exc:
+            self.log.warning("plc_connect_failed", error=str(exc), first=first)
+            return False
+        self.supervisor.reset()
+        self.log.info("plc_connected", first=first)
+        # Whatever was there before: the PLC sees a safe block first.
+        try:
+            self.cmd.make_safe(self.machine.fault_code)
+            self.hw.write(self.cmd)
+            state = self.hw.read()
+            if math.isfinite(state.position_m):
+                self.estimator.reset(state.position_m)
+        except LinkError as exc:
+            self.log.warning("plc_first_exchange_failed", error=str(exc))
+            return False
+        return True
+
+    def _on_link_lost(self, t: float, exc: LinkError) -> None:
+        self.link.close()
+        self.log.error("plc_link_lost", error=str(exc), kind=type(exc).__name__)
+        self._next_reconnect = t + self.cfg.plc.reconnect_initial_s
+        self._backoff = self.cfg.plc.reconnect_initial_s
+
+    def _maybe_reconnect(self, t: float) -> None:
+        if t < self._next_reconnect:
+            return
+        if self._connect():
+            self.stats.reconnects += 1
+            self._backoff = self.cfg.plc.reconnect_initial_s
+        else:
+            self._backoff = min(self._backoff * 2.0, self.cfg.plc.reconnect_max_s)
+        self._next_reconnect = self.clock.now() + self._backoff
+
+    # ------------------------------------------------------------------
+    def _realtime_setup(self) -> None:
+        lc = self.cfg.loop
+        sys.setswitchinterval(lc.switch_interval_s)
+        if lc.cpu_affinity:
+            try:
+                os.sched_setaffinity(0, lc.cpu_affinity)
+            except (OSError, AttributeError) as exc:
+                self.log.warning("cpu_affinity_not_set", error=str(exc))
+        if lc.sched_fifo:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(lc.sched_priority))
+            except (OSError, AttributeError) as exc:
+                self.log.warning("sched_fifo_not_set", error=str(exc))
+        if lc.lock_memory:
+            try:
+                import ctypes
+
+                libc = ctypes.CDLL("libc.so.6", use_errno=True)
+                if libc.mlockall(3) != 0:  # MCL_CURRENT | MCL_FUTURE
+                    raise OSError(ctypes.get_errno(), "mlockall failed")
+            except OSError as exc:
+                self.log.warning("mlockall_failed", error=str(exc))
+
+    def _shutdown(self) -> None:
+        """Safe outputs, then disconnect; flush the writer."""
+        self.cmd.make_safe(FaultCode.SHUTDOWN)
+        if self.link.connected:
+            try:
+                self.hw.write(self.cmd)
+            except LinkError as exc:
+                self.log.error("safe_output_on_shutdown_failed", error=str(exc))
+        self.link.close()
+        self.writer.close()
+        self.log.info(
+            "loop_stopped",
+            cycles=self.stats.cycles,
+            strokes=self.stats.strokes,
+            late_cycles=self.stats.late_cycles,
+            records_lost=self.writer.records_lost,
+        )
+
+    def _summarize(self, rec: np.ndarray) -> dict:
+        from runtime.stroke_summary import summarize_stroke
+
+        return summarize_stroke(rec, self.profile)
