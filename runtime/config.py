@@ -18,7 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from runtime.estimator import EstimatorConfig
 from runtime.fuzzy import FuzzyConfig
 from runtime.phased import PhasedPidConfig
-from runtime.profile import ProfileConfig
+from runtime.profile import ProfileConfig, check_against_stages
 from runtime.stages import StageConfig
 from runtime.supervision import SupervisionConfig
 from runtime.telemetry import TelemetryConfig
@@ -93,6 +93,11 @@ class PressConfig(BaseModel):
     supervision: SupervisionConfig = Field(default_factory=SupervisionConfig)
     telemetry: TelemetryConfig = Field(default_factory=TelemetryConfig)
     logging: LoggingConfig = Field(default_factory=LoggingConfig)
+
+    @model_validator(mode="after")
+    def _sections_agree(self) -> PressConfig:
+        check_against_stages(self.profile, self.stages)
+        return self
 
 
 class ConfigError(ValueError):

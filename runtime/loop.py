@@ -320,7 +320,7 @@ class ControlLoop:
             gc.collect(0)
         elif dst in (Stage.FAULT, Stage.HALT):
             self._stroke_first = -1
-            self.stats.faults.append((res.time_in_stage_s, int(res.fault_code), res.cause))
+            self.stats.faults.append((self.inputs.t_s, int(res.fault_code), res.cause))
         elif dst == Stage.IDLE and self._pending_config is not None:
             self._reload_now()
         self.log.info(
