@@ -261,6 +261,7 @@ class PhasedController:
     __slots__ = (
         "_a_f",
         "_bumpless",
+        "_dirty",
         "_leak",
         "_rpm_per_m3_s",
         "_stage",
@@ -290,6 +291,7 @@ class PhasedController:
         self._stage: str | None = None
         self.outputs = Outputs()
         self.feedforward = 0.0
+        self._dirty = True
         self.safe()
 
     @property
@@ -343,6 +345,7 @@ class PhasedController:
         pump = stage != "BL"
         ff = self.feedforward_for(stage, target_m_s)
         prev = self._stage
+        self._dirty = True  # from here on a controller may have changed
         if stage != prev:
             if prev is not None and (prev != "BL") == pump:
                 # same actuator: continue from its last command
@@ -366,9 +369,15 @@ class PhasedController:
         return out
 
     def safe(self) -> Outputs:
-        """Both actuators at rest (0 rpm, 0 mA), every controller reset, stage None."""
-        for ctl in self.controllers.values():
-            ctl.reset(0.0, 0.0, 0.0)
+        """Both actuators at rest (0 rpm, 0 mA), every controller reset, stage None.
+
+        Cheap when called every cycle at rest: the controllers are reset only
+        if an update ran since the last call.
+        """
+        if self._dirty:
+            for ctl in self.controllers.values():
+                ctl.reset(0.0, 0.0, 0.0)
+            self._dirty = False
         self._stage = None
         self.feedforward = 0.0
         self.outputs.pump_rpm = 0.0

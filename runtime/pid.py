@@ -240,9 +240,10 @@ class Pid:
         ValueError
             If an argument is not finite; the state is then unchanged.
         """
-        for name, x in (("output", output), ("setpoint", setpoint), ("measurement", measurement)):
-            if not _isfinite(x):
-                raise ValueError(f"Pid.reset: {name} must be finite, got {x!r}")
+        if not (_isfinite(output) and _isfinite(setpoint) and _isfinite(measurement)):
+            for name, x in (("output", output), ("setpoint", setpoint), ("measurement", measurement)):
+                if not _isfinite(x):
+                    raise ValueError(f"Pid.reset: {name} must be finite, got {x!r}")
         e = setpoint - measurement
         self._i = output - self._kp * e
         self._i_rate = 0.0

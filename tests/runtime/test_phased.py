@@ -207,3 +207,19 @@ def test_stage_vector():
 
 def test_pid_satisfies_the_stage_controller_protocol():
     assert isinstance(Pid(PidConfig()), StageController)
+
+
+def test_safe_every_cycle_at_rest_resets_only_once():
+    bl = RecordingController()
+    ctl = PhasedController(PhasedPidConfig(), bl_controller=bl)
+    ctl.update("BL", 0.01, 0.01, DT)
+    bl.calls.clear()
+    for _ in range(5):
+        ctl.update(None, 0.0, 0.0, DT)
+    calls = [c for c in bl.calls if c[0] == "reset"]
+    assert calls == [("reset", 0.0, 0.0, 0.0)]
+    # and after motion again, the next safe() resets again
+    ctl.update("BL", 0.01, 0.01, DT)
+    bl.calls.clear()
+    ctl.safe()
+    assert [c[0] for c in bl.calls] == ["reset"]
