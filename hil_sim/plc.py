@@ -301,7 +301,10 @@ class SoftPlc:
         ):
             self._decompress_since = None
         out.decompress_open = self._decompress_since is not None
-        out.prefill_open = not cmd.k_bl
+        # The prefill valve stays shut while the main cylinder decompresses: opening it at
+        # once would dump p_m before the V-ring/counter forces are released, and those
+        # (3.6 MN on the default part) would slam the slide down.
+        out.prefill_open = not cmd.k_bl and not out.decompress_open
         out.eject_enable = cmd.k_fr and live
         if stage is not None:
             self._last_stage = stage
