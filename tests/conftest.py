@@ -17,6 +17,10 @@ soft_plc
     subprocess (``fbpress sim serve``): yields ``(host, port, handle)`` where
     ``handle`` offers ``inject(name, **params)``, ``clear(name=None)``,
     ``set_inputs(**bits)``, ``pulse_reset()``, ``status()``.
+soft_plc_factory
+    ``start(*serve_args) -> (host, port, handle)`` for a subprocess soft-PLC with
+    ``fbpress sim serve`` options (``"--scenario", "freeze:at_s=2"``, ``"--part", FILE``,
+    ``"--watchdog", "0.2"`` ...); every one started is stopped at teardown.
 soft_plc_thread
     The same in this process (a thread): yields ``(host, port, sim)`` with
     ``sim`` a :class:`hil_sim.realtime.RealtimeSim` (same control methods, and
@@ -91,6 +95,24 @@ def soft_plc() -> Iterator[tuple[str, int, object]]:
         yield proc.host, proc.port, proc
     finally:
         proc.stop()
+
+
+@pytest.fixture
+def soft_plc_factory():
+    from hil_sim.realtime import SoftPlcProcess
+
+    started: list = []
+
+    def start(*serve_args: str) -> tuple[str, int, object]:
+        proc = SoftPlcProcess.start(*serve_args)
+        started.append(proc)
+        return proc.host, proc.port, proc
+
+    try:
+        yield start
+    finally:
+        for proc in started:
+            proc.stop()
 
 
 @pytest.fixture

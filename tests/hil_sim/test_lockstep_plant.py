@@ -91,3 +91,21 @@ def test_watchdog_stops_the_press_when_the_pc_stalls_mid_stroke():
     assert sim.plc.outputs.pump_rpm_cmd == 0.0
     sim.advance(0.3)
     assert abs(sim.plant.v[0]) < 0.01, "pump at 0 rpm: the slide has stopped"
+
+
+def test_part_scenario_merges_the_part_file_into_the_plant_config():
+    from pathlib import Path
+
+    part = Path(__file__).resolve().parents[2] / "config" / "parts" / "12mm-rm650.toml"
+    sim = LockstepSim(scenario=f"part:file={part}")
+    assert sim.plant_config.part.thickness_m == pytest.approx(0.012)
+    assert LockstepSim().plant_config.part.thickness_m != pytest.approx(0.012)
+
+
+def test_a_bad_part_file_is_refused_naming_the_file(tmp_path):
+    from hil_sim.plant import PlantConfigError
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[part]\nthickness_mm = 3\n")
+    with pytest.raises(PlantConfigError, match=r"bad\.toml"):
+        LockstepSim(scenario=f"part:file={bad}")

@@ -181,3 +181,25 @@ def test_serve_stops_cleanly_on_sigterm():
     assert proc.proc.wait(timeout=10) == 0
     assert time.monotonic() - t0 < 10
     assert "realtime_sim_stopped" in proc.log_text()
+
+
+def test_thread_sim_serves_configured_db_numbers(fake_plant):
+    from hil_sim.plc import PlcConfig
+
+    with RealtimeSim(plant=fake_plant, plc_config=PlcConfig(db_plc_to_pc=20, db_pc_to_plc=21)) as sim:
+        link = S7Link(sim.host, sim.port, db_plc_to_pc=20, db_pc_to_plc=21, io_timeout_s=0.2)
+        link.connect()
+        link.write_block(bytes(PC_TO_PLC.size))
+        assert _report(link).auto_mode
+        link.close()
+        with pytest.raises(LinkError):  # the layout's default DB numbers are not served
+            S7Link(sim.host, sim.port, io_timeout_s=0.2).connect()
+
+
+def test_subprocess_factory_passes_serve_options(soft_plc_factory):
+    host, port, _handle = soft_plc_factory("--scenario", "estop:at_s=0.05", "--no-auto")
+    link = _link(host, port)
+    wait_for(lambda: _report(link).estop, what="scenario estop from the command line")
+    rep = _report(link)
+    assert not rep.auto_mode and not rep.cycle_start
+    link.close()
