@@ -21,8 +21,11 @@ motion):
   excess shows as unsettled or in the steady band and the rms error);
 * ``steady_min_pct``, ``steady_max_pct``: min and max of ``e_k · 100`` over
   ``k ≥ k*``;
-* ``rms_error_mm_s = sqrt(mean((v_k − r)²)) · 1000`` over the whole window
-  (samples equally weighted: the loop samples at a fixed rate).
+* ``rms_error_mm_s = sqrt(mean((v_k − r_k)²)) · 1000`` over the whole window
+  (samples equally weighted: the loop samples at a fixed rate), where ``r_k``
+  is the *commanded* target at each sample when a target trace is given (the
+  tracking error: a ramp the profile itself imposes is not an error of the
+  controller), else the plateau.
 
 A window that never settles reports ``settled=False`` and NaN for
 ``settling_s``, ``steady_min_pct`` and ``steady_max_pct``; overshoot and rms
@@ -103,6 +106,7 @@ def response_metrics(
     *,
     threshold: float = DEFAULT_THRESHOLD,
     min_hold_s: float = 0.0,
+    reference_m_s: np.ndarray | None = None,
 ) -> StageMetrics:
     """Metrics of one window of a speed trace against a constant target.
 
@@ -120,6 +124,10 @@ def response_metrics(
     min_hold_s : float, optional
         Count as settled only if the final in-band run lasts at least this
         long (``t[-1] − t[k*]``); 0 (default) is ``step_info``'s convention.
+    reference_m_s : array_like, optional
+        The commanded target per sample (ramps included); the rms error is
+        then the tracking error against it.  Settling, overshoot and the
+        steady band are always judged against ``target_m_s``.
 
     Returns
     -------
@@ -151,7 +159,8 @@ def response_metrics(
     # overshoot: the peak is taken from the first sample at which the speed has come down to the target.
     reached = np.flatnonzero(e <= 0.0)
     overshoot = max(0.0, float(e[reached[0] :].max())) * 100.0 if reached.size else 0.0
-    rms = float(np.sqrt(np.mean((v - target_m_s) ** 2))) * 1e3
+    ref = target_m_s if reference_m_s is None else _as_1d("reference_m_s", reference_m_s, t.shape[0])
+    rms = float(np.sqrt(np.mean((v - ref) ** 2))) * 1e3
     if not settled:
         return StageMetrics(math.nan, overshoot, math.nan, math.nan, rms, False)
     tail = e[k:] * 100.0
@@ -263,6 +272,7 @@ def stroke_metrics(
     contact_position_m: float | None = None,
     threshold: float = DEFAULT_THRESHOLD,
     min_hold_s: float = 0.0,
+    target_m_s: np.ndarray | None = None,
 ) -> dict[str, StageMetrics]:
     """Metrics of every stage of one stroke.
 
@@ -281,6 +291,9 @@ def stroke_metrics(
         (contact → BL end).
     threshold, min_hold_s : float, optional
         As in :func:`response_metrics`.
+    target_m_s : array_like, optional
+        The commanded target per sample; the rms error is then the tracking
+        error against it (see :func:`response_metrics`).
 
     Returns
     -------

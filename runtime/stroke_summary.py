@@ -39,7 +39,8 @@ def summarize_stroke(rec: np.ndarray, profile: SpeedProfile) -> dict:
     """
     contact = bl_contact_time(rec)
     metrics = stroke_metrics(
-        rec["t_s"], rec["position_m"], rec["speed_est_m_s"], rec["stage"], profile, contact_t_s=contact
+        rec["t_s"], rec["position_m"], rec["speed_est_m_s"], rec["stage"], profile, contact_t_s=contact,
+        target_m_s=rec["target_m_s"],
     )
     out: dict = {}
     for key, m in metrics.items():

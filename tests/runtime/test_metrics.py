@@ -312,3 +312,17 @@ def test_multi_stroke_traces_must_be_split_and_stroke_slices_splits_them():
         assert set(r) == {"FA", "DT", "BL_noload", "BL_load", "FR"}
     first, second = (stroke_metrics(t[p], x[p], v[p], s[p], PROFILE) for p in parts)
     assert first["DT"].rms_error_mm_s == pytest.approx(second["DT"].rms_error_mm_s, rel=0.05)
+
+
+def test_rms_error_is_tracking_error_when_the_commanded_target_is_given():
+    """A speed that follows its ramped target exactly has zero rms error, though it is far from the plateau."""
+    t = np.arange(0.0, 0.3, 0.002)
+    ramp = np.minimum(t * 1.5, 0.15)
+    m_plateau = response_metrics(t, ramp, 0.15)
+    m_tracking = response_metrics(t, ramp, 0.15, reference_m_s=ramp)
+    assert m_plateau.rms_error_mm_s > 20.0
+    assert m_tracking.rms_error_mm_s == 0.0
+    # settling and overshoot are still judged against the plateau
+    assert m_tracking.settling_s == m_plateau.settling_s
+    off = response_metrics(t, ramp + 0.001, 0.15, reference_m_s=ramp)
+    assert off.rms_error_mm_s == pytest.approx(1.0)
