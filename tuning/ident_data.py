@@ -51,7 +51,9 @@ class Record:
     source : str
         Where the record came from (file name), for messages.
     offsets : dict
-        What has been subtracted so far (``{"u_mA": ..., "y_m": ...}``), for the report.
+        Means subtracted so far (``{"u_mA": ..., "y": ...}``), for the report.
+    output : str
+        ``"position"`` (``y`` in m, as recorded) or ``"speed"`` (``y`` in m/s, see :func:`to_speed`).
     """
 
     t_s: np.ndarray
@@ -59,7 +61,8 @@ class Record:
     y: np.ndarray
     Ts: float
     source: str = "<array>"
-    offsets: dict = field(default_factory=lambda: {"u_mA": 0.0, "y_m": 0.0})
+    offsets: dict = field(default_factory=lambda: {"u_mA": 0.0, "y": 0.0})
+    output: str = "position"
 
     @property
     def n(self) -> int:
@@ -174,8 +177,50 @@ def remove_means(rec: Record) -> Record:
     if np.all(np.isnan(rec.u)) or np.all(np.isnan(rec.y)):
         raise RecordError(f"{rec.source}: no measured sample of u_mA or y_m")
     mu, my = float(np.nanmean(rec.u)), float(np.nanmean(rec.y))
-    offsets = {"u_mA": rec.offsets["u_mA"] + mu, "y_m": rec.offsets["y_m"] + my}
+    offsets = {"u_mA": rec.offsets["u_mA"] + mu, "y": rec.offsets["y"] + my}
     return replace(rec, u=rec.u - mu, y=rec.y - my, offsets=offsets)
+
+
+def stretches(rec: Record) -> list[tuple[int, int]]:
+    """``(start, stop)`` of each maximal run of samples where both ``u`` and ``y`` are measured."""
+    ok = np.isfinite(rec.u) & np.isfinite(rec.y)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(np.int8), [0]])))
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
+
+
+def remove_linear_trends(rec: Record) -> Record:
+    """Subtract a least-squares straight line from ``u`` and from ``y``, stretch by stretch.
+
+    MATLAB's ``detrend(data, 1)``, applied to each stretch of complete samples separately
+    (the passes of an excite record each have their own ramp).  The record's means are
+    removed with it (and reported in ``offsets``).
+    """
+    out_u, out_y = rec.u.copy(), rec.y.copy()
+    mu, my = float(np.nanmean(rec.u)), float(np.nanmean(rec.y))
+    for a, b in stretches(rec):
+        if b - a < 2:
+            continue
+        t = np.arange(b - a, dtype=float)
+        for v, out in ((rec.u, out_u), (rec.y, out_y)):
+            slope, icpt = np.polyfit(t, v[a:b], 1)
+            out[a:b] = v[a:b] - (slope * t + icpt)
+    offsets = {"u_mA": rec.offsets["u_mA"] + mu, "y": rec.offsets["y"] + my}
+    return replace(rec, u=out_u, y=out_y, offsets=offsets)
+
+
+def to_speed(rec: Record) -> Record:
+    """Replace the position by the slide speed ``(y(t) − y(t−1)) / Ts`` (m/s); sample 0 becomes missing.
+
+    In BL the position integrates the valve flow, so a position record is dominated by the
+    ramp of the mean speed; the speed is the quantity the BL loop controls, and current →
+    speed has no integrator.  A backward difference keeps the input-output delay.
+    """
+    if rec.output != "position":
+        raise RecordError(f"{rec.source}: already a {rec.output} record")
+    v = np.empty_like(rec.y)
+    v[0] = np.nan
+    v[1:] = np.diff(rec.y) / rec.Ts
+    return replace(rec, y=v, output="speed", offsets={"u_mA": rec.offsets["u_mA"], "y": 0.0})
 
 
 def decimation_stages(k: int) -> list[int]:
@@ -224,9 +269,7 @@ def decimate(rec: Record, k: int) -> Record:
     if not stages:
         return rec
     parts: list[tuple[np.ndarray, np.ndarray]] = []
-    ok = np.isfinite(rec.u) & np.isfinite(rec.y)
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(np.int8), [0]])))
-    for a, b in zip(edges[::2], edges[1::2], strict=True):
+    for a, b in stretches(rec):
         u, y = rec.u[a:b], rec.y[a:b]
         # filtfilt pads with 3*(order+1) = 27 samples per stage; shorter input fails obscurely.
         if any(u.size // int(np.prod(stages[:i])) <= 27 * f for i, f in enumerate(stages)):
@@ -247,4 +290,5 @@ def decimate(rec: Record, k: int) -> Record:
         Ts=rec.Ts * k,
         source=rec.source,
         offsets=dict(rec.offsets),
+        output=rec.output,
     )

@@ -10,6 +10,8 @@ import numpy as np
 from tuning import ident_criteria, ident_d2c
 from tuning.ident_run import Identification, OrderResult
 
+Y_UNIT = {"position": "m", "speed": "m/s"}
+
 
 def _num(v: float) -> float | None:
     """JSON has no NaN or infinity: those become null."""
@@ -58,6 +60,9 @@ def to_json(ident: Identification) -> dict:
     return {
         "Ts": ident.Ts,
         "decimate": ident.decimate,
+        "detrend": ident.detrend,
+        "output": est.output,
+        "y_unit": Y_UNIT[est.output],
         "estimation": {"source": est.source, "N": est.n, "means_removed": est.offsets},
         "validation": None if val is None else {"source": val.source, "N": val.n, "means_removed": val.offsets},
         "fit_record": "estimation" if val is None else "validation",
@@ -65,6 +70,11 @@ def to_json(ident: Identification) -> dict:
         "selected": {c: list(r.model.order) for c, r in ident.selected.items()},
         "warnings": list(ident.warnings),
     }
+
+
+def _removed(ident: Identification, rec) -> str:
+    what = "means removed" if ident.detrend == "mean" else "linear trend per stretch removed, means"
+    return f"{what}: u {rec.offsets['u_mA']:.6g} mA, y {rec.offsets['y']:.6g} {Y_UNIT[rec.output]}"
 
 
 def _fmt(v: float, spec: str) -> str:
@@ -77,12 +87,12 @@ def text_lines(ident: Identification, show: str = "FPE") -> list[str]:
     out = [
         f"estimation: {est.source}  N = {est.n}  Ts = {ident.Ts:.6g} s"
         + (f"  (decimated by {ident.decimate}, anti-alias filtered)" if ident.decimate > 1 else ""),
-        f"  means removed: u {est.offsets['u_mA']:.6g} mA, y {est.offsets['y_m']:.6g} m",
+        f"  output: slide {est.output} [{Y_UNIT[est.output]}]; {_removed(ident, est)}",
     ]
     if val is not None:
         out += [
             f"validation: {val.source}  N = {val.n}",
-            f"  means removed: u {val.offsets['u_mA']:.6g} mA, y {val.offsets['y_m']:.6g} m",
+            f"  {_removed(ident, val)}",
         ]
     out.append(f"fits on the {'validation' if val is not None else 'estimation'} record; L = rows used per fit")
     out.append("")
@@ -100,14 +110,14 @@ def text_lines(ident: Identification, show: str = "FPE") -> list[str]:
         )
     out.append("")
     out.append("selected: " + ", ".join(f"{c} ARX{ident.selected[c].model.order}" for c in ident_criteria.CRITERIA))
-    out += ["", *detail_lines(ident.selected[show], f"by {show}")]
+    out += ["", *detail_lines(ident.selected[show], f"by {show}", Y_UNIT[est.output])]
     if ident.warnings:
         out.append("")
         out += [f"warning: {w}" for w in ident.warnings]
     return out
 
 
-def detail_lines(r: OrderResult, why: str = "") -> list[str]:
+def detail_lines(r: OrderResult, why: str = "", y_unit: str = "m") -> list[str]:
     """Polynomials, poles, continuous models and warnings of one order."""
     m = r.model
     poles = m.poles()
@@ -126,7 +136,7 @@ def detail_lines(r: OrderResult, why: str = "") -> list[str]:
         if isinstance(tf, ident_d2c.D2CError):
             out.append(f"  continuous ({label}): impossible — {tf}")
         else:
-            out.append(f"  continuous ({label}), u in mA, y in m:")
+            out.append(f"  continuous ({label}), u in mA, y in {y_unit}:")
             out += ["    " + line for line in ident_d2c.tf_lines(tf)]
     out += [f"  warning: {w}" for w in r.warnings]
     return out
@@ -163,16 +173,17 @@ def plot_png(ident: Identification, path: str | Path, show: str = "FPE") -> Path
     fig = Figure(figsize=(10, 6), layout="constrained")
     FigureCanvasAgg(fig)
     ax_y, ax_u = fig.subplots(2, 1, sharex=True, height_ratios=(2, 1))
-    y0 = rec.offsets["y_m"]
-    ax_y.plot(t, 1e3 * (rec.y + y0), lw=0.8, color="0.3", label="measured")
+    # Signals as fitted (centred/detrended); position in mm, speed in mm/s for readability.
+    label = "slide position / mm (centred)" if rec.output == "position" else "slide speed / mm/s (centred)"
+    ax_y.plot(t, 1e3 * rec.y, lw=0.8, color="0.3", label="measured")
     sim_label = f"simulated, fit {_fmt(r.fit_sim.fit_pct, '.1f')} %"
-    ax_y.plot(t, 1e3 * (r.fit_sim.y_hat + y0), lw=1.0, color="C3", label=sim_label)
-    ax_y.set_ylabel("slide position / mm")
+    ax_y.plot(t, 1e3 * r.fit_sim.y_hat, lw=1.0, color="C3", label=sim_label)
+    ax_y.set_ylabel(label)
     m = r.model
     ax_y.set_title(f"ARX({m.na},{m.nb},{m.nk}) picked by {show}, Ts = {ident.Ts:.4g} s, on {Path(rec.source).name}")
     ax_y.legend(loc="best")
-    ax_u.plot(t, rec.u + rec.offsets["u_mA"], lw=0.6, color="C0")
-    ax_u.set_ylabel("YB1 current / mA")
+    ax_u.plot(t, rec.u, lw=0.6, color="C0")
+    ax_u.set_ylabel(f"YB1 current / mA (−{rec.offsets['u_mA']:.4g})")
     ax_u.set_xlabel("time / s")
     path = Path(path)
     fig.savefig(path, dpi=110)

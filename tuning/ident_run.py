@@ -22,6 +22,8 @@ SIM_GAP_PCT = 20.0
 #: Warn above this (equilibrated) regressor condition number: the data barely tell the
 #: parameters apart, so they are fitted to noise.
 COND_WARN = 1e6
+#: Warn when straight lines explain this share of the centred output (a ramp dominates).
+TREND_SHARE_WARN = 0.9
 #: The input is called a single sine when this share of its power lies in one spectral peak.
 SINGLE_TONE_SHARE = 0.95
 
@@ -66,6 +68,7 @@ class Identification:
     selected: dict[str, OrderResult]
     decimate: int = 1
     warnings: list[str] = field(default_factory=list)
+    detrend: str = "mean"
 
     @property
     def fit_record(self) -> ident_data.Record:
@@ -93,11 +96,37 @@ def single_threaded_blas() -> contextlib.AbstractContextManager:
     return threadpool_limits(limits=1, user_api="blas")
 
 
-def prepare(rec: ident_data.Record, decimate: int = 1) -> ident_data.Record:
-    """Decimate (with anti-alias filtering) then remove the means, as :func:`identify` does."""
+DETRENDS = ("mean", "linear")
+
+
+def prepare(rec: ident_data.Record, decimate: int = 1, detrend: str = "mean", speed: bool = False) -> ident_data.Record:
+    """What :func:`identify` does to a record before fitting, in this order.
+
+    1. ``speed``: position → speed by backward difference (:func:`tuning.ident_data.to_speed`);
+    2. ``decimate``: anti-alias filter and down-sample (also smooths the differentiated noise);
+    3. ``detrend``: ``"mean"`` removes the means, ``"linear"`` a straight line per stretch.
+    """
+    if detrend not in DETRENDS:
+        raise ValueError(f"detrend must be one of {', '.join(DETRENDS)}, got {detrend!r}")
+    if speed:
+        rec = ident_data.to_speed(rec)
     if decimate > 1:
         rec = ident_data.decimate(rec, decimate)
-    return ident_data.remove_means(rec)
+    return ident_data.remove_means(rec) if detrend == "mean" else ident_data.remove_linear_trends(rec)
+
+
+def trend_share(rec: ident_data.Record) -> float:
+    """Share of the (centred) output's energy that straight lines, one per stretch, explain."""
+    total = explained = 0.0
+    for a, b in ident_data.stretches(rec):
+        if b - a < 3:
+            continue
+        y = rec.y[a:b]
+        t = np.arange(b - a, dtype=float)
+        fit = np.polyval(np.polyfit(t, y, 1), t)
+        total += float(y @ y)
+        explained += float(y @ y - (y - fit) @ (y - fit))
+    return explained / total if total > 0 else 0.0
 
 
 def single_tone(u: np.ndarray) -> float | None:
@@ -162,6 +191,8 @@ def identify(
     nb=range(1, 5),
     nk=(1,),
     decimate: int = 1,
+    detrend: str = "mean",
+    speed: bool = False,
 ) -> Identification:
     """Fit the ARX order grid on ``estimation`` and judge each model.
 
@@ -173,6 +204,10 @@ def identify(
         Order grid (MATLAB's ``struc(na, nb, nk)``).
     decimate : int
         Keep every ``decimate``-th sample after anti-alias filtering (1 = none).
+    detrend : {"mean", "linear"}
+        Remove the means (default), or a straight line per stretch of complete samples.
+    speed : bool
+        Fit current → speed (backward difference of the position) instead of position.
 
     Returns
     -------
@@ -186,12 +221,12 @@ def identify(
         If the order grid is invalid.
     """
     with single_threaded_blas():
-        return _identify(estimation, validation, arx.order_grid(na, nb, nk), decimate)
+        return _identify(estimation, validation, arx.order_grid(na, nb, nk), decimate, detrend, speed)
 
 
-def _identify(estimation, validation, grid, decimate) -> Identification:
-    est = prepare(estimation, decimate)
-    val = prepare(validation, decimate) if validation is not None else None
+def _identify(estimation, validation, grid, decimate, detrend, speed) -> Identification:
+    est = prepare(estimation, decimate, detrend, speed)
+    val = prepare(validation, decimate, detrend, speed) if validation is not None else None
     if val is not None and not math.isclose(val.Ts, est.Ts, rel_tol=ident_data.SAMPLING_TOLERANCE):
         raise ident_data.RecordError(
             f"{val.source}: sample period {val.Ts:.6g} s differs from the estimation record's {est.Ts:.6g} s"
@@ -206,6 +241,13 @@ def _identify(estimation, validation, grid, decimate) -> Identification:
     warns = _record_warnings(est, "estimation")
     if val is not None:
         warns += _record_warnings(val, "validation")
+    share = trend_share(est)
+    if share >= TREND_SHARE_WARN:
+        warns.append(
+            f"{100 * share:.0f} % of the centred output is a straight line (an integrating plant driven at a "
+            "non-zero mean: the slide's ramp in BL): the fits mostly measure how well the model's free response "
+            "reproduces that ramp; use --speed (current → speed) and/or --detrend linear"
+        )
     f = single_tone(est.u)
     if f is not None:
         warns.append(
@@ -220,4 +262,5 @@ def _identify(estimation, validation, grid, decimate) -> Identification:
         selected=selected,
         decimate=decimate,
         warnings=warns,
+        detrend=detrend,
     )

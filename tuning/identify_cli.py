@@ -76,7 +76,16 @@ def run(args: argparse.Namespace) -> int:
     try:
         est = ident_data.load_csv(args.data)
         val = ident_data.load_csv(args.validate) if args.validate else None
-        ident = ident_run.identify(est, val, na=args.na, nb=args.nb, nk=args.nk, decimate=args.decimate)
+        ident = ident_run.identify(
+            est,
+            val,
+            na=args.na,
+            nb=args.nb,
+            nk=args.nk,
+            decimate=args.decimate,
+            detrend=args.detrend,
+            speed=args.speed,
+        )
     except (ident_data.RecordError, ValueError) as exc:
         print(f"fbpress identify: error: {exc}", file=sys.stderr)
         return 2
@@ -129,6 +138,17 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=1,
         metavar="K",
         help="anti-alias filter (scipy.signal.decimate) and keep every K-th sample",
+    )
+    p.add_argument(
+        "--detrend",
+        choices=("mean", "linear"),
+        default="mean",
+        help="remove the means per record (default), or a straight line per stretch of complete samples",
+    )
+    p.add_argument(
+        "--speed",
+        action="store_true",
+        help="fit current -> slide speed (backward difference of y_m) instead of position; BL integrates",
     )
     p.add_argument("--json", action="store_true", help="machine-readable output on stdout")
     p.add_argument(

@@ -154,3 +154,25 @@ def test_bad_files_give_exit_code_2_and_a_message(tmp_path, capsys):
     short = write_record(tmp_path / "short.csv", np.ones(8), np.ones(8))
     assert main(["identify", str(short), "--no-png"]) == 2
     assert "too short" in capsys.readouterr().err
+
+
+def test_integrating_plant_ramp_is_warned_about_and_speed_removes_it(tmp_path, capsys):
+    # Position of a slide whose speed follows the current with a first-order lag, mean speed non-zero.
+    Ts = 0.01
+    u = 12.8 + 2.0 * ident_signals.prbs(3500, hold=5, seed=4)
+    a = np.exp(-Ts / 0.05)
+    speed = ident_signals.arx_record([0.0, 7.5e-4 * (1 - a)], [1.0, -a], u)  # m/s per mA
+    u, speed = u[500:], speed[500:]  # past the start-up transient, as an excite record is
+    y = 0.005 + np.cumsum(speed) * Ts
+    p = write_record(tmp_path / "ramp.csv", u, y, Ts=Ts)
+    doc, _ = run_json(capsys, p, "--na", "1..2", "--nb", "1..2", "--no-png")
+    assert doc["output"] == "position" and doc["y_unit"] == "m"
+    assert any("straight line" in w for w in doc["warnings"])
+    doc, _ = run_json(capsys, p, "--na", "1..2", "--nb", "1..2", "--speed", "--no-png")
+    assert doc["output"] == "speed" and doc["y_unit"] == "m/s"
+    assert not any("straight line" in w for w in doc["warnings"])
+    o = next(o for o in doc["orders"] if (o["na"], o["nb"]) == (1, 1))
+    # Noise-free, the lag is recovered (up to the tiny bias of centring a finite record).
+    np.testing.assert_allclose(o["A"], [1.0, -a], rtol=1e-4)
+    assert o["fit_sim_pct"] > 99.5
+    assert o["tf_zoh"]["den"] == pytest.approx([1.0, 20.0], rel=1e-3)

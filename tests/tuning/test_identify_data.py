@@ -22,7 +22,7 @@ def test_reads_a_record_with_missing_samples(tmp_path):
     c = ident_data.remove_means(rec)
     assert np.nanmean(c.u) == pytest.approx(0.0, abs=1e-12)
     assert c.offsets["u_mA"] == pytest.approx((12.8 + 13.0 + 12.9) / 3)
-    assert c.offsets["y_m"] == pytest.approx(0.011)
+    assert c.offsets["y"] == pytest.approx(0.011)
 
 
 @pytest.mark.parametrize(
@@ -85,3 +85,24 @@ def test_decimation_keeps_experiments_apart():
     assert np.all(np.isfinite(d.u[:300])) and np.all(np.isfinite(d.u[-200:]))
     # Each stretch filtered on its own: no ringing from a step into the gap.
     np.testing.assert_allclose(d.u[-150:-50], np.sin(2 * np.pi * 0.5 * t[601::2])[50:150], atol=0.015)
+
+
+def test_speed_is_the_backward_difference():
+    y = np.array([0.0, 0.001, 0.003, np.nan, 0.004])
+    s = ident_data.to_speed(ident_data.from_arrays(np.zeros(5), y, 0.01))
+    assert s.output == "speed"
+    np.testing.assert_allclose(s.y, [np.nan, 0.1, 0.2, np.nan, np.nan], equal_nan=True)
+    with pytest.raises(ident_data.RecordError, match="already a speed"):
+        ident_data.to_speed(s)
+
+
+def test_linear_trends_are_removed_stretch_by_stretch():
+    t = np.arange(200, dtype=float)
+    y = np.r_[0.01 * t[:100], np.nan, 5.0 - 0.02 * t[:99]]  # two ramps with different slopes
+    u = np.r_[np.ones(100), np.nan, 3 * np.ones(99)]
+    d = ident_data.remove_linear_trends(ident_data.from_arrays(u, y, 0.01))
+    np.testing.assert_allclose(d.y[np.isfinite(d.y)], 0.0, atol=1e-12)
+    np.testing.assert_allclose(d.u[np.isfinite(d.u)], 0.0, atol=1e-12)
+    assert d.offsets["u_mA"] == pytest.approx(np.nanmean(u))
+    # A ramp is not removed by centring alone.
+    assert np.nanmax(np.abs(ident_data.remove_means(ident_data.from_arrays(u, y, 0.01)).y)) > 1.0
