@@ -48,7 +48,9 @@ def _add_serve_arguments(p: argparse.ArgumentParser) -> None:
         help="read control lines (inject/clear/set/reset/status/stop) on stdin (default stdio)",
     )
     p.add_argument("--log-format", choices=("auto", "json", "console"), default="auto", help="log format on stderr")
-    p.add_argument("--log-level", default="info", help="log level (default info)")
+    p.add_argument(
+        "--log-level", choices=("debug", "info", "warning", "error"), default="info", help="log level (default info)"
+    )
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
@@ -58,7 +60,6 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 
     from hil_sim.plc import PlcConfig
     from hil_sim.realtime import RealtimeSim, serve_forever
-    from hil_sim.s7server import PortInUseError
     from hil_sim.scenarios import Part, ScenarioError, as_specs
 
     try:
@@ -100,8 +101,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     sys.setswitchinterval(5e-4)
     try:
         final = serve_forever(sim, duration_s=args.duration, control=args.control == "stdio", stop_event=stop)
-    except PortInUseError as exc:
-        print(f"fbpress sim serve: {exc}", file=sys.stderr)
+    except OSError as exc:  # PortInUseError, or e.g. EACCES for a port below 1024
+        print(f"fbpress sim serve: cannot serve on {args.host}:{args.port}: {exc}", file=sys.stderr)
         return 2
     return 1 if final.get("runner_error") else 0
 

@@ -444,12 +444,14 @@ def _control_loop(sim: RealtimeSim, stream, emit, stop_event: threading.Event) -
         line = line.strip()
         if not line:
             continue
+        msg: dict[str, Any] = {}
         try:
             msg = json.loads(line) if line.startswith("{") else _parse_text_command(line)
-            emit(_handle_control(sim, msg, stop_event))
+            emit(_handle_control(sim, msg))
         except Exception as exc:  # a bad control line is answered, never fatal
             emit({"ok": False, "error": f"{type(exc).__name__}: {exc}"})
-        if stop_event.is_set():
+        if msg.get("cmd") == "stop":
+            stop_event.set()  # after the reply, so the caller's one-line read gets the reply, not "stopped"
             return
 
 
@@ -475,7 +477,7 @@ def _parse_text_command(line: str) -> dict[str, Any]:
     return {"cmd": word}
 
 
-def _handle_control(sim: RealtimeSim, msg: dict[str, Any], stop_event: threading.Event) -> dict[str, Any]:
+def _handle_control(sim: RealtimeSim, msg: dict[str, Any]) -> dict[str, Any]:
     cmd = msg.get("cmd")
     if cmd == "inject":
         sim.inject(msg["name"], **(msg.get("params") or {}))
@@ -488,9 +490,7 @@ def _handle_control(sim: RealtimeSim, msg: dict[str, Any], stop_event: threading
     elif cmd == "status":
         return {"ok": True, "status": sim.status()}
     elif cmd == "stop":
-        stop_event.set()
-        # The final status is emitted by serve_forever after the sim stopped ("stopped" event);
-        # the reply here carries a snapshot so a caller waiting for one line is answered.
+        # The final status follows as the "stopped" event once the sim has stopped; this is a snapshot.
         return {"ok": True, "status": sim.status()}
     else:
         raise ScenarioError(f"unknown control command {cmd!r} (inject, clear, set_inputs, pulse_reset, status, stop)")
