@@ -14,7 +14,6 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
-from scipy import signal
 
 COLUMNS = ("t_s", "u_mA", "y_m")
 
@@ -265,6 +264,8 @@ def decimate(rec: Record, k: int) -> Record:
     RecordError
         If no stretch is long enough to decimate.
     """
+    from scipy import signal  # imported here: loading a record must not cost scipy.signal's import
+
     stages = decimation_stages(k)
     if not stages:
         return rec

@@ -183,7 +183,7 @@ def plot_png(ident: Identification, path: str | Path, show: str = "FPE") -> Path
     ax_y.set_title(f"ARX({m.na},{m.nb},{m.nk}) picked by {show}, Ts = {ident.Ts:.4g} s, on {Path(rec.source).name}")
     ax_y.legend(loc="best")
     ax_u.plot(t, rec.u, lw=0.6, color="C0")
-    ax_u.set_ylabel(f"YB1 current / mA (−{rec.offsets['u_mA']:.4g})")
+    ax_u.set_ylabel(f"YB1 current − {rec.offsets['u_mA']:.4g} / mA")
     ax_u.set_xlabel("time / s")
     path = Path(path)
     fig.savefig(path, dpi=110)

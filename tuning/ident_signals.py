@@ -12,7 +12,6 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy import signal
 
 EQ18_NUM = (0.00159, 0.01146)
 EQ18_DEN = (1.0, 0.01215, 9.143)
@@ -43,6 +42,8 @@ def prbs(n_samples: int, *, hold: int = 1, nbits: int = 10, seed: int = 1) -> np
         raise ValueError(f"hold must be >= 1 sample, got {hold}")
     if n_samples < 0:
         raise ValueError(f"n_samples must be >= 0, got {n_samples}")
+    from scipy import signal  # lazily: excite imports this module at CLI registration
+
     n_bits_needed = -(-n_samples // hold)
     rng = np.random.default_rng(seed)
     state = rng.integers(0, 2, nbits)
@@ -60,12 +61,16 @@ def eq18_discrete(Ts: float) -> tuple[np.ndarray, np.ndarray]:
 
     ``B`` has one leading zero (``nk = 1``), so the pair is an ARX(2, 2, 1) model.
     """
+    from scipy import signal
+
     b, a, _ = signal.cont2discrete((EQ18_NUM, EQ18_DEN), Ts, method="zoh")
     return np.asarray(b, dtype=float).ravel(), np.asarray(a, dtype=float)
 
 
 def arx_record(B, A, u, *, noise_std: float = 0.0, seed: int = 0) -> np.ndarray:
     """Output of ``A(q) y = B(q) u + e`` from rest, ``e`` white with ``noise_std``."""
+    from scipy import signal
+
     u = np.asarray(u, dtype=float)
     e = np.random.default_rng(seed).standard_normal(u.size) * noise_std
     return signal.lfilter(B, A, u) + signal.lfilter([1.0], A, e)
