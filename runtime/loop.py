@@ -151,6 +151,7 @@ class ControlLoop:
         self._t0 = t0
         self._deadline = t0
         self._last_t = t0
+        self._last_sample_t = t0 - self.period
         self._stroke_first = -1
         self._next_reconnect = t0
         self._backoff = self.cfg.plc.reconnect_initial_s
@@ -169,17 +170,26 @@ class ControlLoop:
                     break
                 if duration_s is not None and self._deadline - t0 >= duration_s:
                     break
-                self.cycle()
-                self._deadline += self.period
-                now = self.clock.now()
-                if now > self._deadline + self.period:
-                    # Hopelessly behind (e.g. a reconnect attempt blocked):
-                    # re-anchor instead of firing a burst of catch-up cycles.
-                    self._deadline = now
-                self.clock.sleep_until(self._deadline)
+                self.tick()
         finally:
-            gc.enable()
-            self._shutdown()
+            stats = self.stop()
+        return stats
+
+    def tick(self) -> None:
+        """One cycle, then wait for the next absolute deadline (public for tests and the bench)."""
+        self.cycle()
+        self._deadline += self.period
+        now = self.clock.now()
+        if now > self._deadline + self.period:
+            # Hopelessly behind (e.g. a reconnect attempt blocked): re-anchor
+            # instead of firing a burst of catch-up cycles.
+            self._deadline = now
+        self.clock.sleep_until(self._deadline)
+
+    def stop(self) -> LoopStats:
+        """End a run driven by :meth:`tick`: safe outputs, disconnect, flush the writer."""
+        gc.enable()
+        self._shutdown()
         n = min(self.stats.cycles, len(self._compute))
         self.stats.compute_s = self._compute[:n].astype(np.float64)
         return self.stats
@@ -217,10 +227,12 @@ class ControlLoop:
                 fault = FaultCode.LINK_PROTOCOL
             io_s += clock.now() - t_io
 
-        # 2. estimate (only on fresh data; a bad dt would be a fault below)
+        # 2. estimate (only on fresh data, over the time since the last sample it took)
         speed = self.estimator.speed_m_s
-        if link_ok and dt > 0 and math.isfinite(state.position_m):
-            speed = self.estimator.update(state.position_m, dt)
+        dt_sample = t_start - self._last_sample_t
+        if link_ok and dt_sample > 0 and math.isfinite(state.position_m):
+            speed = self.estimator.update(state.position_m, dt_sample)
+            self._last_sample_t = t_start
 
         # 3. supervise
         if link_ok and not fault:
@@ -282,6 +294,7 @@ class ControlLoop:
 
     # ------------------------------------------------------------------
     _target = 0.0
+    _stroke_done: tuple[int, int] | None = None
 
     def _record(self, t_start, stage, state, speed, dt, io_s) -> None:
         r = self.ring.slot()
@@ -303,6 +316,10 @@ class ControlLoop:
         self._compute[self.stats.cycles % len(self._compute)] = compute
         self.ring.commit()
         self.stats.cycles += 1
+        if self._stroke_done is not None:
+            stroke, first = self._stroke_done
+            self._stroke_done = None
+            self.writer.stroke_done(stroke, first, self.ring.cursor)
 
     def _on_transition(self, res) -> None:
         self.stats.transitions += 1
@@ -311,8 +328,9 @@ class ControlLoop:
             self._stroke_first = self.ring.cursor
         elif dst == Stage.IDLE and src == Stage.FR and self._stroke_first >= 0:
             self.stats.strokes += 1
-            # +1: the cycle that landed the slide is recorded after this call
-            self.writer.stroke_done(self.stats.strokes, self._stroke_first, self.ring.cursor + 1)
+            # The landing cycle is recorded at the end of this cycle: hand the
+            # span to the writer only once that record is committed.
+            self._stroke_done = (self.stats.strokes, self._stroke_first)
             self._stroke_first = -1
             if self._pending_config is not None:
                 self._reload_now()
@@ -358,6 +376,7 @@ class ControlLoop:
             state = self.hw.read()
             if math.isfinite(state.position_m):
                 self.estimator.reset(state.position_m)
+                self._last_sample_t = self.clock.now()
         except LinkError as exc:
             self.log.warning("plc_first_exchange_failed", error=str(exc))
             return False
