@@ -13,9 +13,9 @@ What the real PLC does, and so what :meth:`SoftPlc.scan` does, in order:
    chain is closed again); ``controller_active`` false forces outputs safe;
 5. clamp the commands (pump to the plant's ±limit, YB1 to 0..40 mA; a
    non-finite command becomes 0);
-6. discrete valves from the K_s bits: prefill open unless ``k_bl``;
-   decompression from the ``k_bl`` → ``k_fr`` edge until ``p_m`` is low or a
-   time-out; ``eject_enable`` while ``k_fr`` (and outputs are live);
+6. discrete valves from the K_s bits: prefill open unless ``k_bl`` or while
+   decompressing; decompression from the ``k_bl`` → ``k_fr`` edge until ``p_m``
+   is low or a time-out; ``eject_enable`` while ``k_fr`` (and outputs are live);
 7. die protection: ``slug_detected`` latches when, in DT, the die's slug force
    exceeds a threshold;
 8. write ``plc_to_pc``: heartbeat, slide position in mm (BTL7 model, through

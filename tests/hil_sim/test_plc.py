@@ -191,9 +191,11 @@ def test_decompression_opens_at_bl_to_fr_edge_until_pressure_is_low(fake_sim, fa
     assert not fake_plant.last_inputs["decompress_open"]
     pc.run(0.01, k_bl=False, k_fr=True)
     assert fake_plant.last_inputs["decompress_open"]
+    assert not fake_plant.last_inputs["prefill_open"], "prefill waits until the main cylinder is decompressed"
     fake_plant.p_m[0] = fake_sim.plc.config.decompress_done_Pa * 0.5
     pc.run(0.004)
     assert not fake_plant.last_inputs["decompress_open"]
+    assert fake_plant.last_inputs["prefill_open"]
 
 
 def test_decompression_ends_on_timeout(fake_sim, fake_plant):
