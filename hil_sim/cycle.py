@@ -45,7 +45,7 @@ class CycleProfile:
     fr_speed_m_s: float = 0.150
     fr_decel_m: float = 0.015
     fr_creep_m_s: float = 0.010
-    fr_end_m: float = 0.0002
+    fr_end_m: float = 0.001
     ff_accel_m_s2: float = 3.0
     ff_jerk_m_s3: float = 20.0
     decompress_done_Pa: float = 5e5
@@ -250,11 +250,7 @@ def _measure(
     t, x, v = X[:, S["t"]], X[:, S["x"]], X[:, S["v"]]
     s = x - X[:, S["xc"]] - cfg.tool.touch_position_m
     xi = X[:, S["s_p"]] / cfg.part.thickness_m
-    ev: dict[str, Any] = {"FA_end": t_stage[_DT], "DT_end": t_stage[_BL]}
     bl_end = t_stage.get(_PREBUILD, t_stage[_DECOMP])
-    ev["BL_end"] = bl_end
-    ev["decompression_end"] = t_stage[_FR]
-    ev["FR_end"] = t_stage[_DONE]
 
     def first_crossing(sig: np.ndarray, level: float, start: int = 0) -> float | None:
         idx = np.flatnonzero((sig[start + 1 :] >= level) & (sig[start:-1] < level))
@@ -263,7 +259,27 @@ def _measure(
         i = int(idx[0]) + start
         return _crossing(t[i], sig[i], t[i + 1], sig[i + 1], level)
 
-    i_bl = int(np.searchsorted(t, t_stage[_BL]))
+    def at(time: float) -> int:
+        return int(np.searchsorted(t, time))
+
+    # Stage ends as physical events: when the slide passed the stage-end position (or the main
+    # pressure fell below the decompression threshold), interpolated between sequencer ticks.
+    # The sequencer itself acts on the next BTL7 sample after that (``sequencer_times_s``).
+    tool, part = cfg.tool, cfg.part
+    ends = {
+        "FA_end": first_crossing(x, tool.touch_position_m - prof.fa_before_touch_m),
+        "DT_end": first_crossing(x, tool.touch_position_m - prof.dt_before_touch_m),
+        "BL_end": first_crossing(
+            x, tool.touch_position_m + tool.clamp_travel_m + part.thickness_m + prof.bl_past_part_m
+        ),
+        "decompression_end": first_crossing(-X[:, S["p_m"]], -prof.decompress_done_Pa, at(t_stage[_DECOMP])),
+        "FR_end": first_crossing(-x, -prof.fr_end_m, at(t_stage[_FR])),
+    }
+    seq_times = {"FA_end": t_stage[_DT], "DT_end": t_stage[_BL], "BL_end": bl_end}
+    seq_times |= {"decompression_end": t_stage[_FR], "FR_end": t_stage[_DONE]}
+    ev: dict[str, Any] = {k: (seq_times[k] if e is None else e) for k, e in ends.items()}
+
+    i_bl = at(t_stage[_BL])
     t_contact = first_crossing(s, 0.0, i_bl)
     xi_mid = 0.5 * (cfg.part.decay_end_ratio + cfg.part.breakthrough_ratio)
     t_drop = first_crossing(xi, cfg.part.decay_end_ratio)
@@ -386,6 +402,7 @@ def _measure(
         "ejection_speed_mm_s": {"before": ej_before, "peak": ej_peak},
         "bl_sensor_speed_rms_error_mm_s": diff_err,
         "event_times_s": ev,
+        "sequencer_times_s": seq_times,
         "cycle_s": t_stage[_DONE],
     }
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from hil_sim.plant import equations
 
-_HELPERS = ("orifice", "bulk_modulus", "blanking_level")
+_HELPERS = ("orifice", "bulk_modulus", "blanking_level", "contact_force")
 
 
 class PythonBackend:
@@ -79,15 +79,8 @@ def _compile() -> Any:
     for name in _HELPERS:
         g[name] = jit(getattr(equations, name))
     g["advance"] = jit(equations.advance)
-    g["population_advance"] = jit(population_advance)
-    _compiled["population"] = g["population_advance"]
+    _compiled["population"] = jit(equations.advance_population)
     return _compiled["population"]
-
-
-def population_advance(S, PA, U, n, dt):  # pragma: no cover - runs compiled
-    """Advance every row of the state matrix ``S`` (compiled by numba)."""
-    for i in range(S.shape[0]):
-        advance(S[i], PA[i], U[i], n, dt)  # noqa: F821 - bound to the compiled equations in _compile()
 
 
 class NumbaBackend:

@@ -18,7 +18,7 @@ from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 BAR = 1e5
 L_PER_MIN = 1e-3 / 60.0
@@ -39,11 +39,27 @@ class PlantConfigError(ValueError):
 
 
 class _KeyedError(ValueError):
-    """Raised by cross-section checks so that each problem keeps its own dotted key."""
+    """Raised by checks that involve several keys, so that each problem keeps a dotted key.
 
-    def __init__(self, items: list[tuple[str, str]]) -> None:
-        self.items = items
-        super().__init__("; ".join(f"{k}: {r}" for k, r in items))
+    Each item is ``(keys, reason)``: the error is reported under the first of ``keys`` that a
+    file set (the one the user touched), else under the first key.
+    """
+
+    def __init__(self, items: list[tuple[str | tuple[str, ...], str]]) -> None:
+        self.items = [((k,) if isinstance(k, str) else tuple(k), r) for k, r in items]
+        super().__init__("; ".join(f"{k[0]}: {r}" for k, r in self.items))
+
+
+def _ordered(section: str, pairs: list[tuple[str, float, str, float, str]]) -> None:
+    """Raise for every ``(low_key, low, high_key, high, what)`` with ``low >= high``."""
+    errs: list[tuple[str | tuple[str, ...], str]] = []
+    for lo_k, lo, hi_k, hi, what in pairs:
+        if lo >= hi:
+            errs.append(
+                ((f"{section}.{hi_k}", f"{section}.{lo_k}"), f"{hi_k} ({hi}) must be greater than {lo_k} ({lo}){what}")
+            )
+    if errs:
+        raise _KeyedError(errs)
 
 
 class _Section(BaseModel):
@@ -109,29 +125,17 @@ class PartConfig(_Section):
     breakthrough_ratio: float = Field(0.94, gt=0.0, lt=1.0, description="ξ where the force has dropped (breakthrough)")
     residual_level: float = Field(0.05, ge=0.0, lt=1.0, description="normalised force after breakthrough")
 
-    @field_validator("decay_end_ratio")
-    @classmethod
-    def _after_peak(cls, v: float, info: ValidationInfo) -> float:
-        peak = info.data.get("peak_ratio")
-        if peak is not None and v <= peak:
-            raise ValueError(f"must be greater than peak_ratio ({peak})")
-        return v
-
-    @field_validator("breakthrough_ratio")
-    @classmethod
-    def _after_decay(cls, v: float, info: ValidationInfo) -> float:
-        d = info.data.get("decay_end_ratio")
-        if d is not None and v <= d:
-            raise ValueError(f"must be greater than decay_end_ratio ({d})")
-        return v
-
-    @field_validator("residual_level")
-    @classmethod
-    def _below_decay_level(cls, v: float, info: ValidationInfo) -> float:
-        d = info.data.get("decay_end_level")
-        if d is not None and v >= d:
-            raise ValueError(f"must be less than decay_end_level ({d})")
-        return v
+    @model_validator(mode="after")
+    def _curve_in_order(self) -> PartConfig:
+        _ordered(
+            "part",
+            [
+                ("peak_ratio", self.peak_ratio, "decay_end_ratio", self.decay_end_ratio, ""),
+                ("decay_end_ratio", self.decay_end_ratio, "breakthrough_ratio", self.breakthrough_ratio, ""),
+                ("residual_level", self.residual_level, "decay_end_level", self.decay_end_level, ""),
+            ],
+        )
+        return self
 
     @property
     def blanking_force_N(self) -> float:  # noqa: N802 - unit suffix
@@ -209,13 +213,10 @@ class ValveConfig(_Section):
     compensator_dp_Pa: float = Field(10 * BAR, gt=0.0, description="Δp the compensator holds across YB1, Pa (added)")
     compensator_time_constant_s: float = Field(0.005, gt=0.0, description="compensator first-order lag, s (added)")
 
-    @field_validator("dead_band_mA")
-    @classmethod
-    def _dead_band_below_max(cls, v: float, info: ValidationInfo) -> float:
-        top = info.data.get("max_current_mA")
-        if top is not None and v >= top:
-            raise ValueError(f"must be less than max_current_mA ({top})")
-        return v
+    @model_validator(mode="after")
+    def _dead_band_below_max(self) -> ValveConfig:
+        _ordered("valve", [("dead_band_mA", self.dead_band_mA, "max_current_mA", self.max_current_mA, "")])
+        return self
 
 
 class SourceConfig(_Section):
@@ -249,13 +250,21 @@ class SourceConfig(_Section):
             raise ValueError("pre-charge pressures must be strictly increasing from stage 1 to stage 5")
         return v
 
-    @field_validator("switch_down_margin_Pa")
-    @classmethod
-    def _hysteresis(cls, v: float, info: ValidationInfo) -> float:
-        up = info.data.get("switch_up_margin_Pa")
-        if up is not None and v <= up:
-            raise ValueError(f"must exceed switch_up_margin_Pa ({up}) or the source chatters between stages")
-        return v
+    @model_validator(mode="after")
+    def _hysteresis(self) -> SourceConfig:
+        _ordered(
+            "source",
+            [
+                (
+                    "switch_up_margin_Pa",
+                    self.switch_up_margin_Pa,
+                    "switch_down_margin_Pa",
+                    self.switch_down_margin_Pa,
+                    ", or the source chatters between stages",
+                )
+            ],
+        )
+        return self
 
 
 class PumpConfig(_Section):
@@ -347,41 +356,63 @@ class PlantConfig(BaseModel):
         return self
 
 
-def cross_section_errors(cfg: PlantConfig) -> list[tuple[str, str]]:
-    """Checks that involve several sections; each returns (dotted key, reason)."""
-    errs: list[tuple[str, str]] = []
-    t, tool, part = cfg.tool, cfg.tool, cfg.part
-    end = t.touch_position_m + t.clamp_travel_m + part.thickness_m
-    if end >= cfg.slide.stroke_m:
+def cross_section_errors(cfg: PlantConfig) -> list[tuple[str | tuple[str, ...], str]]:
+    """Checks that involve several sections; each gives (candidate dotted keys, reason).
+
+    The reason names every key involved, since the error is reported under whichever of
+    them a file set.
+    """
+    errs: list[tuple[str | tuple[str, ...], str]] = []
+    tool, part, stroke = cfg.tool, cfg.part, cfg.slide.stroke_m
+    end = tool.touch_position_m + tool.clamp_travel_m + part.thickness_m
+    if end >= stroke:
         errs.append(
             (
-                "tool.touch_position_m",
-                f"tool closes at {t.touch_position_m} m, the part ends at {end:.4f} m: "
-                f"beyond the stroke ({cfg.slide.stroke_m} m)",
+                ("tool.touch_position_m", "part.thickness_m", "tool.clamp_travel_m", "slide.stroke_m"),
+                f"tool.touch_position_m + tool.clamp_travel_m + part.thickness_m = {end:.4g} m "
+                f"must stay inside slide.stroke_m ({stroke} m)",
             )
         )
     if cfg.slug.thickness_m >= tool.touch_position_m:
-        errs.append(("slug.thickness_m", f"must be less than tool.touch_position_m ({tool.touch_position_m} m)"))
-    if cfg.ejection.trigger_position_m >= cfg.slide.stroke_m:
-        errs.append(("ejection.trigger_position_m", f"must be inside the stroke ({cfg.slide.stroke_m} m)"))
+        errs.append(
+            (
+                ("slug.thickness_m", "tool.touch_position_m"),
+                f"slug.thickness_m ({cfg.slug.thickness_m} m) must be less than "
+                f"tool.touch_position_m ({tool.touch_position_m} m)",
+            )
+        )
+    if cfg.ejection.trigger_position_m >= stroke:
+        errs.append(
+            (
+                ("ejection.trigger_position_m", "slide.stroke_m"),
+                f"ejection.trigger_position_m must be inside slide.stroke_m ({stroke} m)",
+            )
+        )
     # The return mapping has a unique solution only while the contact is stiffer than the
     # steepest softening of the force–stroke curve (otherwise the part would snap through).
-    f_s = part.blanking_force_N
     soft = max(
         (1.0 - part.decay_end_level) / (part.decay_end_ratio - part.peak_ratio),
         1.5 * (part.decay_end_level - part.residual_level) / (part.breakthrough_ratio - part.decay_end_ratio),
     )
-    k_soft = f_s * soft / part.thickness_m
+    k_soft = part.blanking_force_N * soft / part.thickness_m
     if tool.contact_stiffness_N_per_m <= k_soft:
         errs.append(
             (
-                "tool.contact_stiffness_N_per_m",
-                f"must exceed the part's steepest softening F_S·|f′|/t = {k_soft:.3g} N/m "
-                "(else the elastic–plastic contact has no unique solution)",
+                ("tool.contact_stiffness_N_per_m", "part.thickness_m", "part.tensile_strength_Pa", "part.cut_length_m"),
+                f"tool.contact_stiffness_N_per_m ({tool.contact_stiffness_N_per_m:.3g} N/m) must exceed the part's "
+                f"steepest softening F_S·|f′|/t = {k_soft:.3g} N/m, else the elastic–plastic contact has no "
+                "unique solution",
             )
         )
-    if cfg.main_cylinder.relief_pressure_Pa <= max(cfg.source.precharge_Pa) * cfg.source.charge_ratio * 0.5:
-        errs.append(("main_cylinder.relief_pressure_Pa", "is below half the highest source pressure: check units (Pa)"))
+    top = max(cfg.source.precharge_Pa) * cfg.source.charge_ratio
+    if cfg.main_cylinder.relief_pressure_Pa <= 0.5 * top:
+        errs.append(
+            (
+                ("main_cylinder.relief_pressure_Pa", "source.precharge_Pa"),
+                f"main_cylinder.relief_pressure_Pa is below half the highest source pressure ({top:.3g} Pa): "
+                "check units (Pa)",
+            )
+        )
     return errs
 
 
@@ -412,16 +443,18 @@ def _merge(into: dict[str, Any], new: Mapping[str, Any], origin: str, prov: dict
             _merge(into[key], value, origin, prov, dotted + ".")
         else:
             into[key] = value
-        prov[dotted] = origin
+            prov[dotted] = origin  # leaves only: a section is not "set" by touching one key
 
 
 def _origin(key: str, prov: Mapping[str, str]) -> str:
+    """The file that set ``key`` (or the list/table it is part of, or any key inside it)."""
     parts = key.split(".")
     for n in range(len(parts), 0, -1):
         hit = prov.get(".".join(parts[:n]))
         if hit is not None:
             return hit
-    return DEFAULTS_NAME
+    inside = [f for k, f in prov.items() if k.startswith(key + ".")]
+    return inside[-1] if inside else DEFAULTS_NAME
 
 
 def _suggest(model: type[BaseModel], loc: tuple[Any, ...]) -> str:
@@ -442,7 +475,9 @@ def _errors_from(exc: ValidationError, prov: Mapping[str, str]) -> list[tuple[st
     for e in exc.errors():
         err = (e.get("ctx") or {}).get("error")
         if isinstance(err, _KeyedError):
-            out.extend((_origin(k, prov), k, r) for k, r in err.items)
+            for keys, r in err.items:
+                key = next((k for k in keys if _origin(k, prov) != DEFAULTS_NAME), keys[0])
+                out.append((_origin(key, prov), key, r))
             continue
         loc = tuple(e["loc"])
         key = ".".join(str(p) for p in loc) or "<root>"

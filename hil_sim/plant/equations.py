@@ -184,6 +184,51 @@ def blanking_level(xi: float, xi_pk: float, xi_d: float, L_d: float, xi_b: float
     return L_r, 0.0
 
 
+def contact_force(
+    s: float,
+    s_p: float,
+    h: float,
+    F_RG: float,
+    s_cl: float,
+    K_c: float,
+    F_S: float,
+    t_part: float,
+    xi_pk: float,
+    xi_d: float,
+    L_d: float,
+    xi_b: float,
+    L_r: float,
+) -> tuple[float, float]:
+    """Process force on a closed tool (``s > 0``) and the updated plastic penetration.
+
+    ``F = h·F_RG·S(s/s_cl) + min[K_c(s − s_cl − s_p), F_S f(s_p/t)]`` with S a smoothstep.
+    The blanking term is elastic–plastic: ``s_p`` grows only while the elastic trial force
+    exceeds the curve (return mapping by Newton on ``K_c(s − s_cl − s_p') = F_S f(s_p'/t)``),
+    so unloading and reloading follow the elastic line ``K_c`` at the reached ``s_p``.
+
+    Returns
+    -------
+    (F, s_p) : tuple of float
+        Force, N (pushes the slide down and the crown up), and plastic penetration, m.
+    """
+    r = s / s_cl
+    F = h * F_RG * (1.0 if r >= 1.0 else r * r * (3.0 - 2.0 * r))
+    e = s - s_cl - s_p
+    if e <= 0.0:
+        return F, s_p
+    F_el = K_c * e
+    f, _df = blanking_level(s_p / t_part, xi_pk, xi_d, L_d, xi_b, L_r)
+    if F_el > F_S * f:
+        sp = s_p
+        for _it in range(3):
+            f, df = blanking_level(sp / t_part, xi_pk, xi_d, L_d, xi_b, L_r)
+            sp += (K_c * (s - s_cl - sp) - F_S * f) / (K_c + F_S * df / t_part)
+        s_p = max(sp, s_p)
+        e = s - s_cl - s_p
+        F_el = K_c * e if e > 0.0 else 0.0
+    return F + F_el, s_p
+
+
 def advance(st, pa, u, n: int, dt: float) -> None:
     """Integrate ``n`` substeps of ``dt`` of one plant, in place.
 
@@ -421,25 +466,7 @@ def advance(st, pa, u, n: int, dt: float) -> None:
                 s_p = 0.0  # a fresh part is fed before the next stroke
         h = max(h - dh, 0.0) if released > 0.5 else min(h + dh, 1.0)
         if s > 0.0:
-            r = s / s_cl
-            ramp = 1.0 if r >= 1.0 else r * r * (3.0 - 2.0 * r)
-            F_p = h * F_RG * ramp
-            e = s - s_cl - s_p
-            if e > 0.0:
-                F_el = K_c * e
-                f, _df = blanking_level(s_p / t_part, xi_pk, xi_d, L_d, xi_b, L_r)
-                if F_el > F_S * f:
-                    # return mapping: find s_p' with K_c(s − s_cl − s_p') = F_S f(s_p'/t)
-                    sp = s_p
-                    for _it in range(3):
-                        f, df = blanking_level(sp / t_part, xi_pk, xi_d, L_d, xi_b, L_r)
-                        res = K_c * (s - s_cl - sp) - F_S * f
-                        sp += res / (K_c + F_S * df / t_part)
-                    if sp > s_p:
-                        s_p = sp
-                    e = s - s_cl - s_p
-                    F_el = K_c * e if e > 0.0 else 0.0
-                F_p += F_el
+            F_p, s_p = contact_force(s, s_p, h, F_RG, s_cl, K_c, F_S, t_part, xi_pk, xi_d, L_d, xi_b, L_r)
         else:
             F_p = 0.0
         if slug_t > 0.0:
@@ -471,3 +498,13 @@ def advance(st, pa, u, n: int, dt: float) -> None:
     st[24] = F_p
     st[25] = F_slug
     st[26] = q_v
+
+
+def advance_population(S, PA, U, n, dt):
+    """Advance every row of the state matrix ``S`` (parameters ``PA``, inputs ``U``); compiled by numba.
+
+    Kept in this file so that numba's on-disk cache of the compiled loop is invalidated
+    together with the equations it calls.
+    """
+    for i in range(S.shape[0]):
+        advance(S[i], PA[i], U[i], n, dt)
