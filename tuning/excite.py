@@ -340,6 +340,12 @@ def run_excite(link: Link, clock: Clock, cfg: ExciteConfig, Ts: float) -> Excite
         return res
     p = _Press(link, clock, Ts, cfg, res)
     try:
+        try:
+            p.tick()
+        except ExciteAbortError as exc:
+            # Nothing commanded yet: a latched bit is left over from before (the PLC trips its
+            # watchdog whenever a PC session ends); clearing it is the operator's call.
+            raise ExciteAbortError(f"{exc} before the experiment started: operator reset at the PLC needed") from None
         for i in range(cfg.passes):
             if i:
                 res.t_s.extend((len(res.t_s) + j) * Ts for j in range(GAP_ROWS))
