@@ -27,6 +27,7 @@ import gc
 import math
 import os
 import sys
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -211,7 +212,7 @@ class ControlLoop:
 
         # 1. read
         state = self.hw.state
-        link_ok = self.link.connected
+        link_ok = self.link.connected and self._connect_thread is None
         if not link_ok:
             fault = fault or FaultCode.LINK_DOWN
             self._maybe_reconnect(t_start)
@@ -295,6 +296,8 @@ class ControlLoop:
     # ------------------------------------------------------------------
     _target = 0.0
     _stroke_done: tuple[int, int] | None = None
+    _connect_thread: threading.Thread | None = None
+    _connect_error: BaseException | None = None
 
     def _record(self, t_start, stage, state, speed, dt, io_s) -> None:
         r = self.ring.slot()
@@ -362,11 +365,15 @@ class ControlLoop:
     # link supervision (between cycles)
     # ------------------------------------------------------------------
     def _connect(self, first: bool = False) -> bool:
+        """Connect in this thread (start-up, and links whose connect cannot block)."""
         try:
             self.link.connect()
         except LinkError as exc:
             self.log.warning("plc_connect_failed", error=str(exc), first=first)
             return False
+        return self._after_connect(first)
+
+    def _after_connect(self, first: bool) -> bool:
         self.supervisor.reset()
         self.log.info("plc_connected", first=first)
         # Whatever was there before: the PLC sees a safe block first.
@@ -378,6 +385,7 @@ class ControlLoop:
                 self.estimator.reset(state.position_m)
                 self._last_sample_t = self.clock.now()
         except LinkError as exc:
+            self.link.close()
             self.log.warning("plc_first_exchange_failed", error=str(exc))
             return False
         return True
@@ -389,14 +397,44 @@ class ControlLoop:
         self._backoff = self.cfg.plc.reconnect_initial_s
 
     def _maybe_reconnect(self, t: float) -> None:
-        if t < self._next_reconnect:
+        """Reconnect between cycles with doubling back-off.
+
+        A link whose ``connect`` can block (S7: up to ``connect_timeout_s``
+        against a half-open PLC) is connected from a helper thread, so the
+        loop keeps its rate — and its watchdog pings — meanwhile; the link is
+        handed back to the loop only once that thread has finished.
+        """
+        th = self._connect_thread
+        if th is not None:
+            if th.is_alive():
+                return
+            self._connect_thread = None
+            ok = self._connect_error is None and self._after_connect(False)
+            if self._connect_error is not None:
+                self.log.warning("plc_connect_failed", error=str(self._connect_error), first=False)
+        elif t < self._next_reconnect:
             return
-        if self._connect():
+        elif getattr(self.link, "connect_may_block", False):
+            self._connect_error = None
+            self._connect_thread = threading.Thread(target=self._connect_in_thread, name="fbpress-connect", daemon=True)
+            self._connect_thread.start()
+            return
+        else:
+            ok = self._connect()
+        if ok:
             self.stats.reconnects += 1
             self._backoff = self.cfg.plc.reconnect_initial_s
         else:
             self._backoff = min(self._backoff * 2.0, self.cfg.plc.reconnect_max_s)
         self._next_reconnect = self.clock.now() + self._backoff
+
+    def _connect_in_thread(self) -> None:
+        try:
+            self.link.connect()
+        except LinkError as exc:
+            self._connect_error = exc
+        except Exception as exc:  # never let the helper thread die silently
+            self._connect_error = exc
 
     # ------------------------------------------------------------------
     def _realtime_setup(self) -> None:
@@ -425,6 +463,9 @@ class ControlLoop:
     def _shutdown(self) -> None:
         """Safe outputs, then disconnect; flush the writer."""
         self.cmd.make_safe(FaultCode.SHUTDOWN)
+        if self._connect_thread is not None:
+            self._connect_thread.join(self.cfg.plc.connect_timeout_s + 1.0)
+            self._connect_thread = None
         if self.link.connected:
             try:
                 self.hw.write(self.cmd)

@@ -70,6 +70,9 @@ class S7Link:
         Bound on the TCP connect plus the ISO/S7 handshake.
     """
 
+    connect_may_block = True
+    """``connect`` may take up to ``connect_timeout_s``: the loop connects it from a helper thread."""
+
     def __init__(
         self,
         host: str,
