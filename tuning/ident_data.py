@@ -27,6 +27,10 @@ SAMPLING_TOLERANCE = 0.01
 #: no regression row can mix two experiments.
 GAP_ROWS = 64
 
+#: Before decimation, gaps of at most this many missing samples (a late cycle of the real-time
+#: loop) are filled by linear interpolation; longer gaps split the record into stretches.
+MAX_FILL = 4
+
 #: ``scipy.signal.decimate`` with its default order-8 Chebyshev filter is only well
 #: behaved up to a factor of about 13; larger factors are split into stages.
 MAX_DECIMATION_STAGE = 13
@@ -53,6 +57,8 @@ class Record:
         Means subtracted so far (``{"u_mA": ..., "y": ...}``), for the report.
     output : str
         ``"position"`` (``y`` in m, as recorded) or ``"speed"`` (``y`` in m/s, see :func:`to_speed`).
+    filled : int
+        Samples filled by linear interpolation before decimation (see :func:`decimate`).
     """
 
     t_s: np.ndarray
@@ -62,6 +68,7 @@ class Record:
     source: str = "<array>"
     offsets: dict = field(default_factory=lambda: {"u_mA": 0.0, "y": 0.0})
     output: str = "position"
+    filled: int = 0
 
     @property
     def n(self) -> int:
@@ -253,11 +260,12 @@ def decimate(rec: Record, k: int) -> Record:
     forwards and backwards so it adds no phase lag), in stages of at most 13.  Both signals
     go through the same filter, so the input-output relation is kept in the pass band.
 
-    A filter cannot run through a missing sample, so a record with gaps (several excite
-    passes, a missed sample) is decimated stretch by stretch — each maximal run where both
-    ``u`` and ``y`` are measured — and the stretches are joined again with
-    :data:`GAP_ROWS` missing samples, so no regression row spans two of them.  Stretches
-    too short for the filter are dropped.
+    A filter cannot run through a missing sample.  Short gaps (at most :data:`MAX_FILL`
+    samples: a late cycle of the real-time loop) are first filled by linear interpolation,
+    counted in ``filled``; a record with longer gaps (several excite passes) is decimated
+    stretch by stretch — each maximal run where both ``u`` and ``y`` are measured — and the
+    stretches are joined again with :data:`GAP_ROWS` missing samples, so no regression row
+    spans two of them.  Stretches too short for the filter are dropped.
 
     Raises
     ------
@@ -269,6 +277,7 @@ def decimate(rec: Record, k: int) -> Record:
     stages = decimation_stages(k)
     if not stages:
         return rec
+    rec, filled = fill_short_gaps(rec, MAX_FILL)
     parts: list[tuple[np.ndarray, np.ndarray]] = []
     for a, b in stretches(rec):
         u, y = rec.u[a:b], rec.y[a:b]
@@ -292,4 +301,26 @@ def decimate(rec: Record, k: int) -> Record:
         source=rec.source,
         offsets=dict(rec.offsets),
         output=rec.output,
+        filled=rec.filled + filled,
     )
+
+
+def fill_short_gaps(rec: Record, max_len: int) -> tuple[Record, int]:
+    """Linearly interpolate runs of at most ``max_len`` missing samples inside the record.
+
+    Returns the new record and the number of samples filled (in ``u`` and ``y`` together).
+    Gaps at the ends and longer gaps are left missing.
+    """
+    out = {}
+    filled = 0
+    for name in ("u", "y"):
+        v = getattr(rec, name).copy()
+        bad = ~np.isfinite(v)
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], bad.astype(np.int8), [0]])))
+        for a, b in zip(edges[::2], edges[1::2], strict=True):
+            if a == 0 or b == v.size or b - a > max_len:
+                continue
+            v[a:b] = np.interp(np.arange(a, b), [a - 1, b], [v[a - 1], v[b]])
+            filled += b - a
+        out[name] = v
+    return replace(rec, u=out["u"], y=out["y"]), filled

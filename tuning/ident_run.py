@@ -145,10 +145,15 @@ def single_tone(u: np.ndarray) -> float | None:
 
 def _record_warnings(rec: ident_data.Record, label: str) -> list[str]:
     out = []
+    if rec.filled:
+        out.append(
+            f"{label} record: {rec.filled} sample(s) in gaps of at most {ident_data.MAX_FILL} filled by linear "
+            "interpolation so that the anti-alias filter could run"
+        )
     for name, v in (("u_mA", rec.u), ("y_m", rec.y)):
         miss = int(np.count_nonzero(~np.isfinite(v)))
         if miss:
-            out.append(f"{label} record: {miss} missing {name} sample(s); rows touching them are left out")
+            out.append(f"{label} record: {miss} missing {name} sample(s) (gaps); rows touching them are left out")
     return out
 
 

@@ -78,13 +78,14 @@ def test_decimation_stages_and_errors():
 def test_decimation_keeps_experiments_apart():
     t = np.arange(1000) * 0.01
     u = np.sin(2 * np.pi * 0.5 * t)
-    u[600] = np.nan  # two stretches: 0..599 and 601..999
+    u[600:610] = np.nan  # longer than MAX_FILL: two stretches, 0..599 and 610..999
     d = ident_data.decimate(ident_data.from_arrays(u, u.copy(), 0.01), 2)
-    assert d.n == 300 + ident_data.GAP_ROWS + 200
+    assert d.filled == 0
+    assert d.n == 300 + ident_data.GAP_ROWS + 195
     assert np.all(np.isnan(d.u[300 : 300 + ident_data.GAP_ROWS]))
-    assert np.all(np.isfinite(d.u[:300])) and np.all(np.isfinite(d.u[-200:]))
+    assert np.all(np.isfinite(d.u[:300])) and np.all(np.isfinite(d.u[-195:]))
     # Each stretch filtered on its own: no ringing from a step into the gap.
-    np.testing.assert_allclose(d.u[-150:-50], np.sin(2 * np.pi * 0.5 * t[601::2])[50:150], atol=0.015)
+    np.testing.assert_allclose(d.u[-150:-50], np.sin(2 * np.pi * 0.5 * t[610::2])[45:145], atol=0.015)
 
 
 def test_speed_is_the_backward_difference():
@@ -106,3 +107,17 @@ def test_linear_trends_are_removed_stretch_by_stretch():
     assert d.offsets["u_mA"] == pytest.approx(np.nanmean(u))
     # A ramp is not removed by centring alone.
     assert np.nanmax(np.abs(ident_data.remove_means(ident_data.from_arrays(u, y, 0.01)).y)) > 1.0
+
+
+def test_short_gaps_are_interpolated_before_decimation_long_ones_split():
+    t = np.arange(3000) * 0.01
+    u = np.sin(2 * np.pi * 0.3 * t)
+    y = u.copy()
+    y[1000:1002] = np.nan  # a late cycle: filled
+    u[2000:2010] = np.nan  # a long gap: splits
+    d = ident_data.decimate(ident_data.from_arrays(u, y, 0.01), 2)
+    assert d.filled == 2
+    assert ident_data.stretches(d) == [(0, 1000), (1000 + ident_data.GAP_ROWS, 1000 + ident_data.GAP_ROWS + 495)]
+    filled, n = ident_data.fill_short_gaps(ident_data.from_arrays(u, y, 0.01), 4)
+    assert n == 2 and np.isfinite(filled.y[1000:1002]).all() and np.isnan(filled.u[2000:2010]).all()
+    np.testing.assert_allclose(filled.y[1000:1002], np.sin(2 * np.pi * 0.3 * t[1000:1002]), atol=1e-3)
