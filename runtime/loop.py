@@ -147,19 +147,22 @@ class ControlLoop:
         """Start-up: scheduling, writer thread, first connection, then freeze the heap."""
         self._realtime_setup()
         self.writer.start()
+        # Heap work first: once connected, the PLC's heartbeat watchdog is
+        # armed and a 100 ms collection would trip it before the first cycle.
+        if self.cfg.loop.gc_freeze:
+            gc.collect()
+            gc.freeze()
+        gc.disable()
+        t0 = self.clock.now()
+        self._last_sample_t = t0 - self.period
         self._connect(first=True)
         t0 = self.clock.now()
         self._t0 = t0
         self._deadline = t0
         self._last_t = t0
-        self._last_sample_t = t0 - self.period
         self._stroke_first = -1
         self._next_reconnect = t0
         self._backoff = self.cfg.plc.reconnect_initial_s
-        if self.cfg.loop.gc_freeze:
-            gc.collect()
-            gc.freeze()
-        gc.disable()
 
     def run(self, strokes: int | None = None, duration_s: float | None = None) -> LoopStats:
         """Run cycles until ``strokes`` strokes completed, ``duration_s`` passed, or a stop request."""
@@ -200,6 +203,10 @@ class ControlLoop:
     # ------------------------------------------------------------------
     def cycle(self) -> None:
         """One read → update → write pass (public for tests that single-step)."""
+        if self._pending_config is not None and self.machine.stage is Stage.IDLE:
+            # A reload requested while the press already stands in IDLE: apply
+            # it before this cycle can start a stroke (never inside one).
+            self._reload_now()
         clock, cmd, inp = self.clock, self.cmd, self.inputs
         t_start = clock.now()
         lateness = t_start - self._deadline
