@@ -1,0 +1,248 @@
+"""The HIL bench: the paper's Table 9 and Figures 17/20 reproduced on the soft-PLC, ours beside the paper's.
+
+:func:`run_bench` runs each selected controller for N strokes through the
+runtime's own control loop (:mod:`hil_sim.bench_runner`: lockstep or real
+time), measures every stage on the plant's true speed and on the runtime's
+estimate (:mod:`hil_sim.bench_metrics`, on :mod:`runtime.metrics`), and writes
+into the output directory:
+
+* ``table9.md`` — Table 9's rows with the paper's published values beside ours,
+  plus the open-loop rows, the open-loop/PID rms ratios, estimate against truth,
+  faults and loop figures (:mod:`hil_sim.bench_report`);
+* ``bench.json`` — every figure (shape in ``docs/bench.md``);
+* ``<controller>-stroke<N>.csv`` — one trace per controller and attempted stroke;
+* ``fig17-speed-displacement.png`` and ``fig20-bl-load.png`` (:mod:`hil_sim.bench_plots`).
+
+Everything is validated (config, plant, options) before anything runs, and the
+files are written only once every run has finished.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from hil_sim.bench_runner import (
+    CONTROLLERS,
+    Attempt,
+    ControllerRun,
+    ControllerUnavailableError,
+    controller_config,
+    run_lockstep,
+    run_realtime,
+)
+
+__all__ = ["CONTROLLERS", "BenchError", "BenchOptions", "run_bench"]
+
+Mode = Literal["lockstep", "realtime"]
+
+MAX_STROKES = 100
+
+
+class BenchError(ValueError):
+    """Options, config or plant that the bench cannot use (the message names the option, file or key)."""
+
+
+@dataclass(frozen=True)
+class BenchOptions:
+    """What ``fbpress bench`` runs.
+
+    Attributes
+    ----------
+    controllers : sequence of str
+        Any of :data:`~hil_sim.bench_runner.CONTROLLERS` (report order is kept).
+    strokes : int
+        Strokes attempted per controller (1..100).
+    mode : {"lockstep", "realtime"}
+        Simulated clock in this process, or the soft-PLC in its own process over S7.
+    plant : Path, optional
+        Plant TOML; None = built-in defaults (identical to ``config/plant.toml``).
+    config : Path, optional
+        Runtime TOML; None = built-in defaults (identical to ``config/press.toml``).
+    out : Path
+        Output directory (created).
+    seed : int
+        Sensor-noise seed of the plant.
+    progress : bool
+        Show a tqdm progress bar on stderr.
+    plots : bool
+        Write the PNGs.
+    """
+
+    controllers: Sequence[str] = CONTROLLERS
+    strokes: int = 3
+    mode: Mode = "lockstep"
+    plant: Path | None = None
+    config: Path | None = None
+    out: Path = Path("bench-out")
+    seed: int = 0
+    progress: bool = True
+    plots: bool = True
+
+
+def _validate(opts: BenchOptions):
+    from runtime.config import ConfigError, load_config
+
+    unknown = [c for c in opts.controllers if c not in CONTROLLERS]
+    if unknown or not opts.controllers:
+        raise BenchError(f"--controller: {', '.join(unknown) or '(none)'} not one of {', '.join(CONTROLLERS)}, all")
+    if not 1 <= opts.strokes <= MAX_STROKES:
+        raise BenchError(f"--strokes: must be 1..{MAX_STROKES}, got {opts.strokes}")
+    if opts.mode not in ("lockstep", "realtime"):
+        raise BenchError(f"mode: must be lockstep or realtime, got {opts.mode!r}")
+    try:
+        config = load_config(opts.config)
+    except ConfigError as exc:
+        raise BenchError(f"--config: {exc}") from None
+    try:
+        from hil_sim.plant import load_plant_config
+
+        load_plant_config(opts.plant)
+    except ValueError as exc:  # PlantConfigError names file and key
+        raise BenchError(f"--plant: {exc}") from None
+    if opts.out.exists() and not opts.out.is_dir():
+        raise BenchError(f"--out: {opts.out} exists and is not a directory")
+    return config
+
+
+def run_bench(opts: BenchOptions, *, log=None) -> dict[str, Any]:
+    """Run the bench and write its outputs; returns the JSON document.
+
+    Parameters
+    ----------
+    opts : BenchOptions
+        What to run and where to write.
+    log : callable, optional
+        ``log(str)`` for progress notes that are not the progress bar (default: silent).
+
+    Returns
+    -------
+    dict
+        The document written to ``bench.json`` (see ``docs/bench.md``).
+
+    Raises
+    ------
+    BenchError
+        Bad options, config or plant file (before anything ran or was written).
+    """
+    from hil_sim import bench_plots, bench_report
+
+    config = _validate(opts)
+    wanted = [c for c in CONTROLLERS if c in opts.controllers]
+    unavailable: dict[str, str] = {}
+    runnable = []
+    for name in wanted:
+        try:
+            controller_config(config, name)
+            runnable.append(name)
+        except ControllerUnavailableError as exc:
+            unavailable[name] = str(exc)
+
+    bar = None
+    if opts.progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(runnable) * opts.strokes, unit="stroke", desc="bench", leave=False)
+
+    runs: list[ControllerRun] = []
+    wall0 = time.perf_counter()
+    try:
+        for name in runnable:
+            if bar is not None:
+                bar.set_description(f"{opts.mode} {name}")
+
+            def on_attempt(a: Attempt, _name: str = name) -> None:
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix_str(f"stroke {a.number}: {a.outcome}")
+
+            run = run_lockstep if opts.mode == "lockstep" else run_realtime
+            r = run(config, name, opts.strokes, plant=opts.plant, seed=opts.seed, on_attempt=on_attempt)
+            if bar is not None:
+                # strokes the bench gave up on still count as done for the bar
+                bar.update(max(0, opts.strokes - len(r.attempts)))
+            runs.append(r)
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - wall0
+
+    out = opts.out
+    out.mkdir(parents=True, exist_ok=True)
+    traces: dict[str, list[str | None]] = {}
+    strokes_cols: dict[str, list[dict]] = {}
+    for r in runs:
+        traces[r.controller] = []
+        strokes_cols[r.controller] = []
+        for a in r.attempts:
+            cols = bench_report.stroke_arrays(r, a.first, a.end)
+            strokes_cols[r.controller].append(cols)
+            if len(cols["t_s"]) == 0:
+                traces[r.controller].append(None)
+                continue
+            p = bench_report.write_trace_csv(out / f"{r.controller}-stroke{a.number}.csv", cols)
+            traces[r.controller].append(str(p))
+
+    plots: list[str] = []
+    json_path = out / "bench.json"
+    table_path = out / "table9.md"
+    settings = {
+        "mode": opts.mode,
+        "strokes_requested": opts.strokes,
+        "controllers_requested": wanted,
+        "plant": str(opts.plant) if opts.plant else "built-in defaults (= config/plant.toml)",
+        "config": str(opts.config) if opts.config else "built-in defaults (= config/press.toml)",
+        "seed": opts.seed,
+        "wall_s": wall,
+        "json": str(json_path),
+    }
+    if opts.plots and runs:
+        plots = _plots(runs, strokes_cols, out, opts.mode, bench_plots, bench_report)
+
+    doc = bench_report.build_document(
+        runs, unavailable, settings=settings, traces=traces, plots=plots, table_path=str(table_path)
+    )
+    import json
+
+    bench_report.write_text(json_path, json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    bench_report.write_text(table_path, bench_report.markdown(doc))
+    return doc
+
+
+def _pick(run: ControllerRun, strokes: list[dict]) -> tuple[int, dict] | None:
+    # The first completed stroke (the figure shows a stroke, not a fault), else the first attempted.
+    for i, a in enumerate(run.attempts):
+        if a.outcome == "completed" and len(strokes[i]["t_s"]):
+            return i, strokes[i]
+    return (0, strokes[0]) if strokes and len(strokes[0]["t_s"]) else None
+
+
+def _plots(runs, strokes_cols, out: Path, mode: str, bench_plots, bench_report) -> list[str]:
+    from hil_sim.bench_metrics import contact_time
+    from runtime.profile import SpeedProfile
+    from runtime.stages import Stage
+
+    chosen: dict[str, dict] = {}
+    numbers: dict[str, int] = {}
+    contact: dict[str, float | None] = {}
+    for r in runs:
+        p = _pick(r, strokes_cols[r.controller])
+        if p is None:
+            continue
+        i, cols = p
+        chosen[r.controller] = cols
+        numbers[r.controller] = r.attempts[i].number
+        contact[r.controller] = contact_time(cols["t_s"], cols["stage"], cols["true_position_m"], r.contact_position_m)
+    paths: list[str] = []
+    if chosen:
+        which = ", ".join(f"{k} stroke {v}" for k, v in numbers.items())
+        paths.append(str(bench_plots.plot_fig17(chosen, out / "fig17-speed-displacement.png", f"{mode}; {which}")))
+    bl = {k: v for k, v in chosen.items() if k in ("pid", "fuzzy")}
+    if bl:
+        target = SpeedProfile(runs[0].config.profile).plateau(Stage.BL)
+        which = ", ".join(f"{k} stroke {numbers[k]}" for k in bl)
+        paths.append(str(bench_plots.plot_fig20(bl, contact, out / "fig20-bl-load.png", target, f"{mode}; {which}")))
+    return paths
