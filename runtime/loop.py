@@ -307,24 +307,17 @@ class ControlLoop:
     _connect_error: BaseException | None = None
 
     def _record(self, t_start, stage, state, speed, dt, io_s) -> None:
-        r = self.ring.slot()
-        r["t_s"] = t_start - self._t0
-        r["stage"] = int(stage)
-        r["position_m"] = state.position_m
-        r["speed_est_m_s"] = speed
-        r["target_m_s"] = self._target
-        r["pump_rpm"] = self.cmd.pump_rpm
-        r["valve_mA"] = self.cmd.valve_mA
-        r["main_pressure_Pa"] = state.main_pressure_Pa
-        r["fast_pressure_Pa"] = state.fast_pressure_Pa
-        r["supply_pressure_Pa"] = state.supply_pressure_Pa
-        r["period_s"] = dt
+        cmd = self.cmd
         compute = self.clock.now() - t_start - io_s
-        r["compute_s"] = compute
-        r["io_s"] = io_s
-        r["fault_code"] = self.cmd.fault_code
+        # One structured-row assignment from a tuple: ~8x cheaper than 14 field writes.
+        self.ring.write(
+            (
+                t_start - self._t0, int(stage), state.position_m, speed, self._target, cmd.pump_rpm, cmd.valve_mA,
+                state.main_pressure_Pa, state.fast_pressure_Pa, state.supply_pressure_Pa, dt, compute, io_s,
+                cmd.fault_code,
+            )
+        )
         self._compute[self.stats.cycles % len(self._compute)] = compute
-        self.ring.commit()
         self.stats.cycles += 1
         if self._stroke_done is not None:
             stroke, first = self._stroke_done

@@ -72,6 +72,11 @@ class Ring:
     def commit(self) -> None:
         self.cursor += 1
 
+    def write(self, row: tuple) -> None:
+        """Store one record (fields in :data:`RECORD_DTYPE` order) and advance."""
+        self.buf[self.cursor % self.capacity] = row
+        self.cursor += 1
+
     def copy_span(self, first: int, end: int) -> np.ndarray | None:
         """Copy records ``first..end-1``; None if any was already overwritten."""
         n = end - first
