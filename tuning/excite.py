@@ -80,6 +80,13 @@ class ExciteConfig(BaseModel):
     hold_s: float = Field(0.2, ge=0.0, description="YB1 closed, slide held, after each pass, s")
     phase_timeout_s: float = Field(30.0, gt=0.0, description="abort if a lift, return or recording lasts longer, s")
     return_to_bdc: bool = Field(True, description="return the slide to BDC after the last pass")
+    plc_scan_s: float | None = Field(
+        None,
+        gt=0.0,
+        le=0.1,
+        description="PLC scan period, s: if given, each position reading is timed by plc_heartbeat × this and "
+        "y_m is resampled onto the uniform sample clock (removes the PC loop's jitter; for --target plc)",
+    )
 
     @model_validator(mode="after")
     def _consistent(self) -> ExciteConfig:
@@ -133,11 +140,14 @@ class ExciteResult:
     aborted: str | None = None
     late_cycles: int = 0
     pass_seconds: list[float] = field(default_factory=list)
+    plc_heartbeat: list[float] = field(default_factory=list)
+    retimed: bool = False
 
-    def append(self, u: float, y: float) -> None:
+    def append(self, u: float, y: float, heartbeat: float = math.nan) -> None:
         self.t_s.append(len(self.t_s) * self.Ts)
         self.u_mA.append(u)
         self.y_m.append(y)
+        self.plc_heartbeat.append(heartbeat)
 
     def as_record(self, source: str = "<excite>"):
         """The samples as a :class:`tuning.ident_data.Record` (for identification in-process)."""
@@ -306,11 +316,43 @@ def _record(p: _Press, cfg: ExciteConfig, signal: Excitation, res: ExciteResult)
         if not cfg.min_mA <= u <= cfg.max_mA:
             raise ExciteAbortError(f"commanded {u!r} mA outside the hard limits {cfg.min_mA}..{cfg.max_mA} mA")
         p.send(Stage.BL, valve_mA=u)
-        res.append(u, x)
+        res.append(u, x, float(p.rep.plc_heartbeat))
         u_prev = u
         k += 1
         x = p.tick()
     res.pass_seconds.append((len(res.t_s) - first) * p.Ts)
+    if cfg.plc_scan_s is not None:
+        retime(res, first, cfg.plc_scan_s)
+
+
+def retime(res: ExciteResult, first: int, scan_s: float) -> None:
+    """Resample the position readings of rows ``first:`` onto the uniform sample clock.
+
+    The PC reads the PLC when its loop wakes, which jitters; the reading itself is the
+    PLC's, taken at the scan counted by ``plc_heartbeat``.  So the reading's time is
+    ``heartbeat · scan_s``; a straight line fitted to (row, time) maps the rows to PLC time
+    (absorbing offset and clock drift), and each row's position is interpolated there.  A
+    row whose reading repeated the previous scan's is treated like the others (the line
+    assigns it its own time); rows without a reading stay missing.
+    """
+    import numpy as np
+
+    y = np.asarray(res.y_m[first:], dtype=float)
+    hb = np.asarray(res.plc_heartbeat[first:], dtype=float)
+    ok = np.isfinite(y) & np.isfinite(hb)
+    if ok.sum() < 3:
+        return
+    rows = np.flatnonzero(ok)
+    # DINT heartbeat: unwrap the 2³² roll-over before turning counts into seconds.
+    counts = np.concatenate([[0.0], np.cumsum(np.mod(np.diff(hb[rows]), 2.0**32))])
+    t_read = counts * scan_s
+    keep = np.concatenate([[True], np.diff(t_read) > 0])  # one reading per scan
+    slope, icpt = np.polyfit(rows, t_read, 1)
+    t_row = icpt + slope * rows
+    y_new = np.interp(t_row, t_read[keep], y[rows][keep], left=np.nan, right=np.nan)
+    for r, v in zip(rows.tolist(), y_new.tolist(), strict=True):
+        res.y_m[first + r] = v
+    res.retimed = True
 
 
 def run_excite(link: Link, clock: Clock, cfg: ExciteConfig, Ts: float) -> ExciteResult:

@@ -237,3 +237,27 @@ def test_a_latched_plc_fault_is_reported_before_anything_is_commanded():
     res = run_excite(spy, sim.clock, ExciteConfig(), TS)
     assert "before the experiment started" in res.aborted and "operator reset" in res.aborted
     assert all(not w.controller_active and w.valve_current_mA == 0.0 for w in spy.writes)
+
+
+def test_retime_puts_jittered_readings_back_on_the_uniform_clock():
+    # A slide at 10 mm/s read by a PC whose wake-ups jitter; the PLC scans every 1 ms, so
+    # each reading is the position at its scan, timed by the heartbeat.
+    from tuning.excite import ExciteResult, retime
+
+    rng = np.random.default_rng(3)
+    n, scan, v = 400, 1e-3, 0.01
+    wake = np.arange(n) * TS + rng.uniform(0, 1.5e-3, n)  # PC read instants
+    hb = np.floor(wake / scan) + 2**31 - 200  # scan counter, rolls over the DINT range mid-record
+    hb = np.where(hb >= 2**31, hb - 2**32, hb)
+    res = ExciteResult(Ts=TS)
+    for k in range(n):
+        res.append(12.8, v * np.floor(wake[k] / scan) * scan, float(hb[k]))
+    res.y_m[100] = np.nan  # a missed reading stays missing
+    raw_err = np.nanstd(np.diff(res.y_m) / TS - v)
+    retime(res, 0, scan)
+    y = np.asarray(res.y_m)
+    assert res.retimed and np.isnan(y[100])
+    speed_err = np.nanstd(np.diff(y[1:-1]) / TS - v)
+    assert speed_err < 0.05 * raw_err  # the jitter-made speed noise is gone
+    # Up to the clock-rate estimate from the jittered wake-ups (a few ppm here).
+    np.testing.assert_allclose(np.diff(y[110:-1]) / TS, v, rtol=1e-4)
