@@ -92,6 +92,29 @@ def _open_target(args: argparse.Namespace, press):
     return link, MonotonicClock(), link.close
 
 
+class _Stderr:
+    """Whatever ``sys.stderr`` is at write time (a captured stream may be swapped under us)."""
+
+    def write(self, text: str) -> int:
+        return sys.stderr.write(text)
+
+    def flush(self) -> None:
+        sys.stderr.flush()
+
+    def isatty(self) -> bool:
+        return sys.stderr.isatty()
+
+
+def _log_to_stderr(press) -> None:
+    """Progress logs on stderr, as the runtime's, unless the process has configured structlog already."""
+    import structlog
+
+    if not structlog.is_configured():
+        from runtime.logs import configure
+
+        configure(press.logging.format, press.logging.level, stream=_Stderr())
+
+
 def run(args: argparse.Namespace) -> int:
     """Execute ``fbpress excite``; returns the exit code (0 done, 1 aborted by a limit, 2 bad input)."""
     from runtime.config import ConfigError, load_config
@@ -106,6 +129,7 @@ def run(args: argparse.Namespace) -> int:
     overrides = {k: v for k, v in (("host", args.host), ("port", args.port)) if v is not None}
     if overrides:
         press = press.model_copy(update={"plc": press.plc.model_copy(update=overrides)})
+    _log_to_stderr(press)
     out = Path(args.out)
     if not out.parent.is_dir():
         print(f"fbpress excite: error: --out {out}: directory {out.parent} does not exist", file=sys.stderr)
