@@ -56,7 +56,7 @@ class TruthRecorder:
     ----------
     plc
         The :class:`hil_sim.plc.SoftPlc` whose heartbeat is recorded; set it
-        after building the simulation.
+        after building the simulation (scans before that are not recorded).
     n, dropped
         Scans recorded, scans not recorded for lack of room.
     """
@@ -79,10 +79,12 @@ class TruthRecorder:
 
     def sensor_position_m(self) -> np.ndarray:
         reading = self._plant.sensor_position_m()
+        if self.plc is None:
+            return reading  # the scan made while the simulation is being built: no heartbeat to note yet
         i = self.n
         if i < self.heartbeat.shape[0]:
             p = self._plant
-            self.heartbeat[i] = self.plc.heartbeat if self.plc is not None else -1
+            self.heartbeat[i] = self.plc.heartbeat
             self.t_s[i] = p.t
             self.x_m[i] = p.x[0]
             self.v_m_s[i] = p.v[0]

@@ -1,0 +1,228 @@
+"""``fbpress bench`` in lockstep: one stroke of open loop and PID, the table, JSON, CSV traces and PNGs.
+
+One bench run (module fixture) is checked from several sides: the JSON's shape,
+the files it names, the CSV columns, the figures recomputed independently from
+the CSV, the Table-9 rows with the paper's values.  Faults and an unavailable
+controller are provoked on purpose and must be reported, never hidden.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hil_sim.bench import BenchError, BenchOptions, run_bench
+from hil_sim.bench_report import PAPER_TABLE9, TRACE_COLUMNS
+from runtime.metrics import response_metrics, stroke_windows
+from runtime.profile import ProfileConfig, SpeedProfile
+from runtime.stages import Stage
+
+STAGE_KEYS = ("FA", "DT", "BL_noload", "BL_load", "FR")
+METRICS = ("settling_s", "overshoot_pct", "steady_min_pct", "steady_max_pct", "rms_error_mm_s")
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory) -> tuple[dict, Path]:
+    out = tmp_path_factory.mktemp("bench-out")
+    doc = run_bench(BenchOptions(controllers=("open-loop", "pid"), strokes=1, out=out, progress=False))
+    return doc, out
+
+
+def _is_num_or_none(x) -> bool:
+    return x is None or (isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x))
+
+
+def test_json_has_the_documented_shape(bench):
+    doc, out = bench
+    assert set(doc["controllers"]) == {"open-loop", "pid"}
+    for c in doc["controllers"].values():
+        assert c["available"] is True
+        assert isinstance(c["strokes"], int) and isinstance(c["faults"], int)
+        assert c["attempted"] == 1 and 0 <= c["strokes"] <= 1
+        for block in ("stages", "stages_est"):
+            assert set(STAGE_KEYS) <= set(c[block])
+            for k in STAGE_KEYS:
+                assert set(METRICS) <= set(c[block][k])
+                assert all(_is_num_or_none(c[block][k][m]) for m in METRICS)
+    assert set(doc["loop"]) >= {"rate_hz", "late_cycle_pct", "compute_p99_us"}
+    assert doc["loop"]["rate_hz"] == pytest.approx(500.0, rel=1e-6)  # lockstep: exact deadlines
+    assert doc["loop"]["late_cycle_pct"] == 0.0
+    assert doc["loop"]["compute_p99_us"] > 0
+    # The file holds exactly the returned document (and is strict JSON: no NaN).
+    text = (out / "bench.json").read_text()
+    assert json.loads(text) == doc
+    assert "NaN" not in text
+
+
+def test_every_named_file_exists_traces_and_pngs(bench):
+    doc, out = bench
+    names = sorted(Path(p).name for p in doc["traces"])
+    assert names == ["open-loop-stroke1.csv", "pid-stroke1.csv"]
+    assert len(doc["plots"]) == 2
+    for p in doc["plots"]:
+        assert Path(p).read_bytes()[:8] == PNG_MAGIC
+    assert Path(doc["table"]).is_file()
+
+
+def _read_csv(path: Path) -> tuple[list[str], dict[str, np.ndarray], list[str]]:
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    header, body = rows[0], rows[1:]
+    stages = [r[1] for r in body]
+    cols = {h: np.array([float(r[i]) for r in body]) for i, h in enumerate(header) if h != "stage"}
+    return header, cols, stages
+
+
+def test_trace_columns_and_content(bench):
+    doc, _ = bench
+    for p in doc["traces"]:
+        header, cols, stages = _read_csv(Path(p))
+        assert tuple(header) == TRACE_COLUMNS
+        assert cols["t_s"][0] == 0.0 and np.all(np.diff(cols["t_s"]) > 0)
+        assert stages[0] == "FA" and {"DT", "BL", "FR"} <= set(stages)
+        assert set(stages) <= {s.name for s in Stage}
+        assert all(np.isfinite(v).all() for v in cols.values())
+
+
+def test_true_speed_is_the_plants_motion_at_the_sample(bench):
+    # The recorded true speed must be the derivative of the true motion at the same instants:
+    # compare it with the difference quotient of the measured position (noise 2 µm, 2 ms steps).
+    doc, _ = bench
+    _, cols, _ = _read_csv(Path(doc["traces"][0]))
+    t, x, v = cols["t_s"], cols["position_m"], cols["speed_true_m_s"]
+    dq = np.diff(x) / np.diff(t)
+    mid = 0.5 * (v[1:] + v[:-1])
+    assert np.sqrt(np.mean((dq - mid) ** 2)) < 0.1 * np.sqrt(np.mean(v**2))
+    shifted = 0.5 * (v[6:] + v[5:-1])  # 10 ms off: a misaligned truth would fit worse
+    assert np.sqrt(np.mean((dq[:-5] - shifted) ** 2)) > np.sqrt(np.mean((dq - mid) ** 2))
+
+
+def test_figures_recomputed_from_the_csv_match_the_json(bench):
+    doc, _ = bench
+    profile = SpeedProfile(ProfileConfig())
+    codes = {s.name: int(s) for s in Stage}
+    for name in ("open-loop", "pid"):
+        stroke = doc["controllers"][name]["per_stroke"][0]
+        _, cols, stages = _read_csv(Path(stroke["trace"]))
+        st = np.array([codes[s] for s in stages])
+        win = stroke_windows(cols["t_s"], cols["position_m"], st, profile)
+        for key, speed, block in (("FA", "speed_true_m_s", "stages"), ("DT", "speed_est_m_s", "stages_est")):
+            a, b = win[key]
+            m = response_metrics(cols["t_s"][a:b], cols[speed][a:b], profile.plateau(Stage[key]))
+            got = stroke[block][key]
+            assert got["rms_error_mm_s"] == pytest.approx(m.rms_error_mm_s, rel=1e-6)
+            assert got["overshoot_pct"] == pytest.approx(m.overshoot_pct, rel=1e-6, abs=1e-9)
+            if m.settled:
+                assert got["settling_s"] == pytest.approx(m.settling_s, abs=1e-9)
+            else:
+                assert got["settling_s"] is None
+        # one stroke: the aggregate is that stroke
+        assert doc["controllers"][name]["stages"]["FA"]["rms_error_mm_s"] == stroke["stages"]["FA"]["rms_error_mm_s"]
+
+
+def test_bl_is_split_at_the_plants_tool_contact(bench):
+    doc, _ = bench
+    stroke = doc["controllers"]["open-loop"]["per_stroke"][0]
+    _, cols, stages = _read_csv(Path(stroke["trace"]))
+    bl = [i for i, s in enumerate(stages) if s == "BL"]
+    tc = stroke["contact_t_s"]
+    assert tc is not None
+    i = int(np.searchsorted(cols["t_s"], tc - 1e-9))
+    assert i in bl and i != bl[0]  # open loop enters BL below the tool: a no-load part exists
+    # contact is where the slide reaches the tool (0.060 m in the bundled plant), within a sample's travel
+    assert cols["position_m"][i] == pytest.approx(0.060, abs=0.0005)
+
+
+def test_table_has_table9_rows_with_the_paper_values_and_a_fuzzy_row(bench):
+    doc, _ = bench
+    md = Path(doc["table"]).read_text()
+    for r in PAPER_TABLE9:
+        line = next(x for x in md.splitlines() if x.startswith(f"| {r['row']} |"))
+        assert f"{r['settling_s']:.2f}" in line and f"{r['overshoot_pct']:.2f}" in line and r["steady"] in line
+    fuzzy = next(x for x in md.splitlines() if x.startswith("| BL blanking (fuzzy adaptive PID) |"))
+    assert "not run" in fuzzy
+    fa = next(x for x in md.splitlines() if x.startswith("| FA (PID) |"))
+    rms = doc["controllers"]["pid"]["stages"]["FA"]["rms_error_mm_s"]
+    assert f"{rms:.2f}" in fa
+
+
+def test_rms_ratio_is_open_loop_over_pid(bench):
+    doc, _ = bench
+    c = doc["controllers"]
+    for k in ("FA", "DT", "BL", "FR"):
+        a, b = c["open-loop"]["stages"][k]["rms_error_mm_s"], c["pid"]["stages"][k]["rms_error_mm_s"]
+        assert doc["rms_ratio_open_loop_to_pid"][k] == pytest.approx(a / b)
+    met = all(doc["rms_ratio_open_loop_to_pid"][k] >= 3.0 for k in ("FA", "DT", "BL"))
+    assert doc["acceptance"]["met"] is met
+
+
+def test_fuzzy_not_available_is_reported_not_replaced(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "runtime.fuzzy_pid", None)  # import fails as if the module were absent
+    doc = run_bench(BenchOptions(controllers=("fuzzy",), strokes=1, out=tmp_path, progress=False))
+    f = doc["controllers"]["fuzzy"]
+    assert f["available"] is False and "fuzzy" in f["reason"]
+    assert f["strokes"] == 0 and all(f["stages"][k]["rms_error_mm_s"] is None for k in STAGE_KEYS)
+    assert doc["traces"] == []
+    md = (tmp_path / "table9.md").read_text()
+    row = next(x for x in md.splitlines() if x.startswith("| BL blanking (fuzzy adaptive PID) |"))
+    assert "not available" in row
+
+
+def test_a_faulted_stroke_is_counted_and_its_cut_window_not_measured(tmp_path):
+    # FA may last only 0.2 s: the stroke faults in FA, far above BDC, and the bench says so.
+    cfg = tmp_path / "press.toml"
+    cfg.write_text("[stages.time_limit_s]\nfa_s = 0.2\n")
+    doc = run_bench(
+        BenchOptions(controllers=("open-loop",), strokes=2, config=cfg, out=tmp_path / "o", progress=False, plots=False)
+    )
+    c = doc["controllers"]["open-loop"]
+    assert c["faults"] == 1 and c["strokes"] == 0
+    s = c["per_stroke"][0]
+    assert s["outcome"] == "fault" and "time limit" in s["cause"]
+    assert s["not_measured"]["FA"] == "cut short by the fault"
+    assert c["stages"]["FA"]["strokes_measured"] == 0 and c["stages"]["FA"]["rms_error_mm_s"] is None
+    assert c["aborted"] and "BDC" in c["aborted"]  # the slide is left above BDC: the second stroke is not run
+    assert doc["acceptance"]["met"] is None
+    md = (tmp_path / "o" / "table9.md").read_text()
+    assert "fault — stage time limit exceeded" in md
+
+
+def test_bad_options_are_refused_before_anything_is_written(tmp_path):
+    out = tmp_path / "never"
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[loop]\nrate_hz = 500.0\nspeed = 3\n")
+    with pytest.raises(BenchError, match=r"bad\.toml: loop\.speed: unknown key"):
+        run_bench(BenchOptions(config=bad, out=out, progress=False))
+    with pytest.raises(BenchError, match="--strokes"):
+        run_bench(BenchOptions(strokes=0, out=out, progress=False))
+    with pytest.raises(BenchError, match="--controller"):
+        run_bench(BenchOptions(controllers=("pi",), out=out, progress=False))
+    assert not out.exists()
+
+
+def test_cli_exit_codes_and_json_on_stdout(tmp_path, capsys):
+    from runtime.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["bench", "--strokes", "0"])
+    assert e.value.code == 2
+    assert "--strokes" in capsys.readouterr().err
+    bad = tmp_path / "bad.toml"
+    bad.write_text("bl_controller = 'lqr'\n")
+    assert main(["bench", "--config", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert "bl_controller" in capsys.readouterr().err
+    rc = main(
+        ["bench", "--controller", "open-loop", "--strokes", "1", "--out", str(tmp_path / "j"), "--json", "--no-plots"]
+    )
+    assert rc == 0
+    cap = capsys.readouterr()
+    doc = json.loads(cap.out)
+    assert doc["controllers"]["open-loop"]["strokes"] == 1
+    assert "open loop / PID rms" in cap.err  # the summary goes to stderr with --json
