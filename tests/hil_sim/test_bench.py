@@ -63,6 +63,7 @@ def test_json_has_the_documented_shape(bench):
 
 def test_every_named_file_exists_traces_and_pngs(bench):
     doc, out = bench
+    assert all(Path(p).parent == out for p in doc["traces"] + doc["plots"])
     names = sorted(Path(p).name for p in doc["traces"])
     assert names == ["open-loop-stroke1.csv", "pid-stroke1.csv"]
     assert len(doc["plots"]) == 2
