@@ -213,7 +213,8 @@ class ControlLoop:
         dt = t_start - self._last_t if self.stats.cycles else self.period
         self._last_t = t_start
         io_s = 0.0
-        fault = self.supervisor.check_timing(lateness, self.period)
+        fault = self.supervisor.check_timing(lateness, self.period) or self._internal_fault
+        self._internal_fault = FaultCode.NONE
         if lateness > self.period:
             self.stats.late_cycles += 1
 
@@ -273,10 +274,13 @@ class ControlLoop:
                 cmd.k_fa, cmd.k_dt, cmd.k_bl, cmd.k_fr = k_s(stage)
                 cmd.controller_active = True
                 cmd.fault_code = 0
-            except ValueError:
+            except ValueError as exc:
+                # Safe now; the stage machine latches FAULT on the next cycle.
                 self._target = 0.0
                 cmd.make_safe(FaultCode.INTERNAL)
                 self.controller.update(None, 0.0, 0.0, dt)
+                self._internal_fault = FaultCode.INTERNAL
+                self.log.error("controller_error", error=str(exc), stage=stage.name)
             else:
                 self._target = target
         else:
@@ -305,6 +309,7 @@ class ControlLoop:
     _stroke_done: tuple[int, int] | None = None
     _connect_thread: threading.Thread | None = None
     _connect_error: BaseException | None = None
+    _internal_fault: FaultCode = FaultCode.NONE
 
     def _record(self, t_start, stage, state, speed, dt, io_s) -> None:
         cmd = self.cmd

@@ -195,3 +195,24 @@ def test_reload_is_applied_at_idle_not_mid_stroke(tmp_path):
     assert h.loop.controller is before  # still mid-stroke
     assert h.until(lambda: h.loop.stats.strokes == 1, max_s=6.0)
     assert h.loop.cfg is new and h.loop.controller is not before
+
+
+def test_a_controller_error_latches_fault(tmp_path):
+    """An exception in the controller update ends in FAULT INTERNAL, not in motion resuming next cycle."""
+    h = Harness(tmp_path)
+    assert h.until(lambda: h.stage == Stage.FA, max_s=1.0)
+    real = h.loop.controller
+
+    class Broken:
+        def update(self, stage, target, speed, dt):
+            if stage is not None:
+                raise ValueError("speed_m_s: not finite")
+            return real.update(stage, target, speed, dt)
+
+    h.loop.controller = Broken()
+    h.ticks(2)
+    _assert_safe(h.plc_command())
+    h.loop.controller = real
+    h.ticks(50)
+    assert h.stage == Stage.FAULT and h.loop.machine.fault_code == FaultCode.INTERNAL
+    _assert_safe(h.plc_command())
