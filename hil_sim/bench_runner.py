@@ -440,6 +440,9 @@ def run_realtime(
             sys.setswitchinterval(switch)  # the loop set the runtime's; the rest of this process wants its own
             actions.close()
             final = proc.stop()
+        if not truth_path.exists():
+            code = proc.proc.returncode
+            raise RuntimeError(f"the bench soft-PLC wrote no truth file (exit {code})\n{proc.log_text()}")
         truth = load_truth(truth_path)
     n = loop.ring.cursor
     x, v, missing = join_truth(heartbeat[:n], truth)
