@@ -50,11 +50,21 @@ from runtime.s7link import S7Link
 from runtime.sdnotify import Notifier
 from runtime.stages import Stage
 
+LIVE_SECTIONS: tuple[str, ...] = (
+    "profile",
+    "estimator",
+    "control",
+    "bl_controller",
+    "fuzzy",
+    "supervision",
+    "tuning",  # the offline tools' section (fbpress tune): the runtime does not read it
+)
+"""Config sections a reload may change: applied by the loop at the next IDLE."""
+
 RESTART_ONLY_SECTIONS: tuple[str, ...] = ("plc", "loop", "stages", "telemetry", "logging")
 """Config sections read once at start-up (connection, scheduling, stage machine,
-trace writer, log set-up).  A reload that changes one of them is rejected as a
-whole; everything else (profile, estimator, control, bl_controller, fuzzy,
-supervision) is applied live at the next IDLE."""
+trace writer, log set-up).  A reload that changes one of them — or a section in
+neither list — is rejected as a whole."""
 
 _STATUS_PERIOD_S = 1.0
 _EXTEND_NO_WATCHDOG_S = 10.0  # start-timeout extension step when there is no watchdog
@@ -137,7 +147,7 @@ def check_reload(running: PressConfig, path: str) -> tuple[PressConfig | None, R
         f"{path}: {key}: changed from {old!r} to {val!r}; [{key.split('.')[0]}] is read at start-up only "
         "(restart the service to apply it)"
         for key, (old, val) in changes.items()
-        if key.split(".")[0] in RESTART_ONLY_SECTIONS
+        if key.split(".")[0] not in LIVE_SECTIONS
     ]
     if restart:
         return None, ReloadResult(False, changed=tuple(changes), errors=tuple(restart))

@@ -38,7 +38,14 @@ from runtime.config import defaults_toml, load_config
 from runtime.faults import FaultCode
 from runtime.layout import PcToPlc, decode_pc_to_plc
 from runtime.sdnotify import Notifier
-from runtime.service import RESTART_ONLY_SECTIONS, Service, check_reload, config_changes, write_safe_block
+from runtime.service import (
+    LIVE_SECTIONS,
+    RESTART_ONLY_SECTIONS,
+    Service,
+    check_reload,
+    config_changes,
+    write_safe_block,
+)
 from runtime.stages import MOTION_STAGES, Stage
 
 REPO = Path(__file__).resolve().parents[2]
@@ -548,5 +555,6 @@ def test_config_changes_names_dotted_keys_and_every_section_is_classified():
     b = a.model_copy(update={"bl_controller": "fuzzy"})
     assert config_changes(a, b) == {"bl_controller": ("pid", "fuzzy")}
     assert config_changes(a, a) == {}
-    live = {"profile", "estimator", "control", "bl_controller", "fuzzy", "supervision"}
-    assert set(RESTART_ONLY_SECTIONS) | live == set(type(a).model_fields)
+    # A new section must be classified: a start-up-only one taken for live would be "applied" without effect.
+    assert set(type(a).model_fields) <= set(LIVE_SECTIONS) | set(RESTART_ONLY_SECTIONS)
+    assert not set(LIVE_SECTIONS) & set(RESTART_ONLY_SECTIONS)
