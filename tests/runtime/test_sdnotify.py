@@ -7,9 +7,19 @@ import socket
 import uuid
 
 import pytest
+import structlog
 from structlog.testing import capture_logs
 
 from runtime.sdnotify import Notifier, parse_notify_socket, parse_watchdog_usec
+
+
+@pytest.fixture(autouse=True)
+def default_structlog():
+    """structlog as shipped: another test's ``logs.configure`` (level filter, a closed stream) must not leak in."""
+    saved = structlog.get_config()
+    structlog.reset_defaults()
+    yield
+    structlog.configure(**saved)
 
 
 @pytest.fixture

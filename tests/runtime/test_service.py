@@ -29,6 +29,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+import structlog
 import tomlkit
 from structlog.testing import capture_logs
 
@@ -244,6 +245,15 @@ def process_state():
     yield
     sys.setswitchinterval(interval)
     gc.enable()
+
+
+@pytest.fixture(autouse=True)
+def default_structlog():
+    """structlog as shipped: another test's ``logs.configure`` (level filter, a closed stream) must not leak in."""
+    saved = structlog.get_config()
+    structlog.reset_defaults()
+    yield
+    structlog.configure(**saved)
 
 
 # ----------------------------------------------------------------------
