@@ -24,14 +24,18 @@ def configure(fmt: LogFormat = "auto", level: str = "info", stream=None) -> None
     stream : file-like, optional
         Defaults to stderr (keeps stdout free for ``--json`` command output).
     """
-    stream = stream or sys.stderr
+    probe = stream or sys.stderr
+    tty = bool(getattr(probe, "isatty", lambda: False)())
     if fmt == "auto":
-        fmt = "console" if getattr(stream, "isatty", lambda: False)() else "json"
-    renderer = (
-        structlog.processors.JSONRenderer()
-        if fmt == "json"
-        else structlog.dev.ConsoleRenderer(colors=getattr(stream, "isatty", lambda: False)())
-    )
+        fmt = "console" if tty else "json"
+    renderer = structlog.processors.JSONRenderer() if fmt == "json" else structlog.dev.ConsoleRenderer(colors=tty)
+    if stream is None:
+        # Look stderr up when a logger is made, not now: whoever replaced
+        # sys.stderr since (a test's capture, a daemoniser) may have closed it.
+        def factory(*_args):
+            return structlog.PrintLogger(file=sys.stderr)
+    else:
+        factory = structlog.PrintLoggerFactory(file=stream)
     structlog.configure(
         processors=[
             structlog.contextvars.merge_contextvars,
@@ -41,6 +45,6 @@ def configure(fmt: LogFormat = "auto", level: str = "info", stream=None) -> None
             renderer,
         ],
         wrapper_class=structlog.make_filtering_bound_logger(logging.getLevelNamesMapping()[level.upper()]),
-        logger_factory=structlog.PrintLoggerFactory(file=stream),
+        logger_factory=factory,
         cache_logger_on_first_use=False,
     )
