@@ -22,14 +22,15 @@ def configure(fmt: LogFormat = "auto", level: str = "info", stream=None) -> None
     level : str
         Minimum level name.
     stream : file-like, optional
-        Defaults to stderr (keeps stdout free for ``--json`` command output).
+        Defaults to stderr (keeps stdout free for ``--json`` command output);
+        stderr, given or defaulted, is looked up per logger, never bound.
     """
     probe = stream or sys.stderr
     tty = bool(getattr(probe, "isatty", lambda: False)())
     if fmt == "auto":
         fmt = "console" if tty else "json"
     renderer = structlog.processors.JSONRenderer() if fmt == "json" else structlog.dev.ConsoleRenderer(colors=tty)
-    if stream is None:
+    if stream is None or stream is sys.stderr:
         # Look stderr up when a logger is made, not now: whoever replaced
         # sys.stderr since (a test's capture, a daemoniser) may have closed it.
         def factory(*_args):
