@@ -22,6 +22,7 @@ from runtime.profile import ProfileConfig, check_against_stages
 from runtime.stages import StageConfig
 from runtime.supervision import SupervisionConfig
 from runtime.telemetry import TelemetryConfig
+from runtime.tuning_bounds import TuningConfig
 
 
 class PlcConfig(BaseModel):
@@ -93,6 +94,9 @@ class PressConfig(BaseModel):
     supervision: SupervisionConfig = Field(default_factory=SupervisionConfig)
     telemetry: TelemetryConfig = Field(default_factory=TelemetryConfig)
     logging: LoggingConfig = Field(default_factory=LoggingConfig)
+    tuning: TuningConfig = Field(
+        default_factory=TuningConfig, description="fbpress tune: GA bounds and cost (the runtime does not read it)"
+    )
 
     @model_validator(mode="after")
     def _sections_agree(self) -> PressConfig:
@@ -120,10 +124,27 @@ def format_validation_error(source: str, exc: ValidationError) -> list[str]:
     return lines
 
 
+def _merged(defaults: dict, data: dict) -> dict:
+    """``data`` laid over ``defaults``, table by table (lists and values replace whole)."""
+    out = dict(defaults)
+    for k, v in data.items():
+        d = defaults.get(k)
+        out[k] = _merged(d, v) if isinstance(v, dict) and isinstance(d, dict) else v
+    return out
+
+
 def parse_config(data: dict, source: str = "<config>") -> PressConfig:
-    """Validate an already-parsed TOML document."""
+    """Validate an already-parsed TOML document.
+
+    A file states only what differs from the defaults: each table it gives is
+    laid over that table's *documented* default (so ``[control.FA.gains]``
+    alone keeps FA's ±2500 rpm limits, not a bare PidConfig's), and unknown
+    keys are still refused.
+    """
+    if not isinstance(data, dict):
+        raise ConfigError([f"{source}: (top level): a TOML table is required"])
     try:
-        return PressConfig.model_validate(data)
+        return PressConfig.model_validate(_merged(PressConfig().model_dump(), data))
     except ValidationError as exc:
         raise ConfigError(format_validation_error(source, exc)) from None
 

@@ -150,6 +150,10 @@ class StrokeWriter:
 
     # -- writer thread ------------------------------------------------------
     def _run(self) -> None:
+        # The loop may run SCHED_FIFO; a writer inheriting that priority would
+        # compete with it for the CPU.  Drop this thread to normal scheduling.
+        with contextlib.suppress(AttributeError, OSError):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         while True:
             self._wake.wait(0.5)
             self._wake.clear()

@@ -106,3 +106,16 @@ def test_run_refuses_a_bad_config_before_touching_the_plc(tmp_path):
     r = subprocess.run([*FBPRESS, "run", "--config", str(bad)], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
     assert f"{bad}: loop.rate_hz:" in r.stderr
+
+
+def test_a_partial_table_keeps_the_documented_defaults_of_its_section(tmp_path):
+    """Setting only FA's gains must not reset FA's output limits to a bare PidConfig's."""
+    f = tmp_path / "site.toml"
+    f.write_text("[control.FA.gains]\nKp = 1000.0\n")
+    cfg = load_config(f)
+    default = PressConfig().control.FA
+    assert cfg.control.FA.gains.Kp == 1000.0
+    assert cfg.control.FA.gains.Ki == default.gains.Ki
+    assert (cfg.control.FA.output_min, cfg.control.FA.output_max) == (default.output_min, default.output_max)
+    assert cfg.control.FA.slew_per_s == default.slew_per_s
+    assert cfg.control.BL == PressConfig().control.BL
