@@ -151,10 +151,10 @@ class TuningConfig(BaseModel):
         "gain / this), so a retune can move either way from gains that work; 0 = never widen (the search then starts "
         "from the gains clipped into the bounds); else >= 1",
     )
-    population: int = Field(24, ge=4, le=10_000, description="GA population size (fbpress tune --population)")
-    generations: int = Field(30, ge=1, le=10_000, description="GA generations at most (fbpress tune --generations)")
+    population: int = Field(32, ge=4, le=10_000, description="GA population size (fbpress tune --population)")
+    generations: int = Field(40, ge=1, le=10_000, description="GA generations at most (fbpress tune --generations)")
     stall_generations: int = Field(
-        8, ge=1, le=10_000, description="stop early when the best cost has not improved for this many generations"
+        10, ge=1, le=10_000, description="stop early when the best cost has not improved for this many generations"
     )
     @model_validator(mode="before")
     @classmethod

@@ -2,9 +2,9 @@
 
 The output is the input document (or, without one, the commented defaults of
 :func:`runtime.config.defaults_toml` — the same text as ``config/press.toml``) edited in place
-with tomlkit: only ``control.<stage>.gains.Kp/Ki/Kd`` of the tuned stages change; a gains key
-or table the input does not have is added, and a stage the input has no table for is written
-out in full (a partial stage table would give its other fields the generic PID defaults).
+with tomlkit: only ``control.<stage>.gains.Kp/Ki/Kd`` of the tuned stages change; a key or
+table the input does not have is added (a table in a config file is laid over its section's
+defaults, so a lone ``[control.DT.gains]`` changes nothing but those gains).
 Before anything is written the result is parsed and validated as the runtime would
 (:func:`runtime.config.parse_config`) and compared with the expected config: a result that
 differs anywhere but in those gains is refused.  The file is written atomically (temporary
@@ -21,7 +21,7 @@ from pathlib import Path
 import tomlkit
 
 from runtime.config import defaults_toml, parse_config
-from runtime.pid import PidConfig, PidGains
+from runtime.pid import PidGains
 
 __all__ = ["render_tuned_config", "write_tuned_config"]
 
@@ -33,27 +33,6 @@ def _table(container, key: str):
     if not hasattr(sub, "__setitem__"):
         raise ValueError(f"{key!r} is not a table in the input config")
     return sub
-
-
-def _full_stage_table(pid_cfg: PidConfig, stage: str):
-    """A complete ``[control.<stage>]`` table (the defaults' layout and comments, exact values).
-
-    A stage table in a file replaces the whole stage config, and the fields it leaves out take
-    the generic :class:`PidConfig` defaults (output ±1, no slew limit), not the press's: so a
-    stage the input does not mention is written out in full, never as its gains alone.
-    """
-    t = tomlkit.parse(defaults_toml())["control"][stage]
-    for name in PidConfig.model_fields:
-        value = getattr(pid_cfg, name)
-        if name == "gains":
-            for k in ("Kp", "Ki", "Kd"):
-                t["gains"][k] = float(getattr(value, k))
-        elif value is None:
-            if name in t:
-                del t[name]
-        else:
-            t[name] = value
-    return t
 
 
 def render_tuned_config(in_text: str | None, gains: dict[str, PidGains], source: str = "<input>") -> str:
@@ -87,10 +66,7 @@ def render_tuned_config(in_text: str | None, gains: dict[str, PidGains], source:
     for stage, g in gains.items():
         pid = getattr(expected.control, stage).model_copy(update={"gains": g})
         expected = expected.model_copy(update={"control": expected.control.model_copy(update={stage: pid})})
-        if stage not in control:
-            control.add(stage, _full_stage_table(pid, stage))
-            continue
-        gt = _table(control[stage], "gains")
+        gt = _table(_table(control, stage), "gains")
         for name in ("Kp", "Ki", "Kd"):
             gt[name] = float(getattr(g, name))
     text = tomlkit.dumps(doc)

@@ -57,16 +57,14 @@ def test_only_the_tuned_gains_change_and_comments_survive():
     assert d_in == d_out  # nothing else differs
 
 
-def test_a_stage_missing_from_the_input_is_written_in_full():
-    # A [control.DT] table with only its gains would give DT the generic PID limits (±1):
-    # the stage goes in whole, with the press's defaults for everything but the gains.
+def test_a_stage_missing_from_the_input_gets_just_its_gains():
     text = "[loop]\nrate_hz = 500.0\n"
     g = PidGains(Kp=1.0, Ki=2.0, Kd=3.0)
     out = render_tuned_config(text, {"DT": g})
     assert out.startswith(text)
+    assert out[len(text):].split() == ["[control.DT.gains]", "Kp", "=", "1.0", "Ki", "=", "2.0", "Kd", "=", "3.0"]
     dt = parse_config(tomllib.loads(out)).control.DT
     assert dt == PressConfig().control.DT.model_copy(update={"gains": g})
-    assert "[control.DT]" in out and "output_max = 2500.0" in out
 
 
 def test_gains_missing_from_a_stage_table_are_added():
