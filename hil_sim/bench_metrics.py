@@ -4,7 +4,10 @@ Per stroke (one :class:`hil_sim.bench_runner.Attempt`), the stage windows are
 those of :func:`runtime.metrics.stroke_windows` on the position the runtime
 read, with BL split at tool contact: the first BL cycle at which the plant's
 *true* position has reached the tool's ``touch_position_m``.  The same windows
-judge the plant's true speed and the runtime's estimate.  A stroke that
+judge the plant's true speed and the runtime's estimate; the rms error is the
+tracking error against the target the runtime commanded in each cycle (the
+profile's ramps included), settling, overshoot and band are judged against the
+stage's plateau (:mod:`runtime.metrics`).  A stroke that
 faulted is cut at its first FAULT/HALT cycle; a window the fault cut short is
 not measured (it would judge a stage that never finished).  ``BL`` (the whole
 stage, entry to end, not split) is measured too: it is what "BL" means in the
@@ -93,6 +96,7 @@ def stroke_figures(
     windows = stroke_windows(t, x, s, profile)
     if contact is not None:
         windows.update(stroke_windows(t, x, s, profile, contact_t_s=contact))
+    target = rec["target_m_s"][:n]
     speeds = {"true": true_speed_m_s[:n], "est": rec["speed_est_m_s"][:n]}
     out: dict[str, Any] = {"true": {}, "est": {}, "contact_t_s": contact, "not_measured": {}}
     for key in ALL_KEYS:
@@ -110,7 +114,9 @@ def stroke_figures(
             if why is None:
                 a, b = windows[key]
                 if np.isfinite(v[a:b]).all():
-                    m = response_metrics(t[a:b], v[a:b], profile.plateau(_PLATEAU_STAGE[key]))
+                    m = response_metrics(
+                        t[a:b], v[a:b], profile.plateau(_PLATEAU_STAGE[key]), reference_m_s=target[a:b]
+                    )
                 elif which == "true":
                     out["not_measured"][key] = "true speed missing for some cycles"
             out[which][key] = m

@@ -116,7 +116,9 @@ def test_figures_recomputed_from_the_csv_match_the_json(bench):
         win = stroke_windows(cols["t_s"], cols["position_m"], st, profile)
         for key, speed, block in (("FA", "speed_true_m_s", "stages"), ("DT", "speed_est_m_s", "stages_est")):
             a, b = win[key]
-            m = response_metrics(cols["t_s"][a:b], cols[speed][a:b], profile.plateau(Stage[key]))
+            m = response_metrics(
+                cols["t_s"][a:b], cols[speed][a:b], profile.plateau(Stage[key]), reference_m_s=cols["target_m_s"][a:b]
+            )
             got = stroke[block][key]
             assert got["rms_error_mm_s"] == pytest.approx(m.rms_error_mm_s, rel=1e-6)
             assert got["overshoot_pct"] == pytest.approx(m.overshoot_pct, rel=1e-6, abs=1e-9)

@@ -28,7 +28,7 @@ def _stroke(fault_in_bl: bool = False):
         (Stage.BL, 0.010, 0.0695),
         (Stage.FR, -0.150, 0.0),
     ]
-    t, x, v, st = [], [], [], []
+    t, x, v, st, r = [], [], [], [], []
     pos, speed, time = 0.0, 0.0, 0.0
     for code, plateau, end in segs:
         tau = 0.02
@@ -39,16 +39,18 @@ def _stroke(fault_in_bl: bool = False):
             x.append(pos)
             v.append(speed)
             st.append(int(code))
+            r.append(plateau - 0.5 * (plateau - v[-1]))  # a commanded target between speed and plateau
             time += DT
     for _ in range(5):
         t.append(time)
         x.append(0.0)
         v.append(0.0)
         st.append(int(Stage.IDLE))
+        r.append(0.0)
         time += DT
     n = len(t)
     rec = np.zeros(n, dtype=RECORD_DTYPE)
-    rec["t_s"], rec["position_m"], rec["stage"] = t, x, st
+    rec["t_s"], rec["position_m"], rec["stage"], rec["target_m_s"] = t, x, st, r
     v = np.array(v)
     rec["speed_est_m_s"] = v + 0.001
     if fault_in_bl:
@@ -76,8 +78,11 @@ def test_true_and_estimate_are_judged_on_the_same_windows():
     bl = np.flatnonzero(rec["stage"] == int(Stage.BL))
     c = int(np.searchsorted(rec["t_s"], fig["contact_t_s"]))
     # BL_noload is BL entry → contact, judged against the BL plateau, exactly as response_metrics would
-    ref = response_metrics(rec["t_s"][bl[0] : c], v[bl[0] : c], PROFILE.plateau(Stage.BL))
+    w = slice(bl[0], c)
+    ref = response_metrics(rec["t_s"][w], v[w], PROFILE.plateau(Stage.BL), reference_m_s=rec["target_m_s"][w])
     assert fig["true"]["BL_noload"] == ref
+    # rms is the tracking error against the commanded target, not against the plateau
+    assert ref.rms_error_mm_s != response_metrics(rec["t_s"][w], v[w], PROFILE.plateau(Stage.BL)).rms_error_mm_s
     # the estimate is the truth + 1 mm/s: on DT's plateau window the rms errors differ by about that
     d = fig["est"]["DT"].rms_error_mm_s - fig["true"]["DT"].rms_error_mm_s
     assert 0.0 < d <= 1.0 + 1e-9
