@@ -1,0 +1,296 @@
+"""Soak: the runtime loop for thousands of strokes (lockstep) or tens of minutes (real time) on the soft-PLC.
+
+What it reports (issue 9, item 4):
+
+* strokes completed, cycles, late cycles (started more than one period after
+  their deadline), faults (each with time, code and cause);
+* resident memory of this process (``VmRSS``) after warm-up and at the end,
+  and the growth in percent (the real-time mode adds the soft-PLC process's);
+* records: rows of completed strokes handed to the trace writer (expected)
+  against rows written to disk and rows lost, strokes written against strokes
+  completed, and a check of the newest trace files on disk.
+
+An unexpected fault is logged, counted, and cleared the way an operator
+would (reset, then a new ``cycle_start`` edge), so one fault does not end the
+soak.  Modes:
+
+``lockstep``
+    Simulated clock, in this process, as fast as the plant computes
+    (default 10,000 strokes).
+``realtime``
+    ``fbpress sim serve`` in its own process, the loop here over S7 on the
+    wall clock, as in production (default 1,800 s).
+
+Usage::
+
+    .venv/bin/python benchmarks/soak.py lockstep [--strokes 10000] [--seed 0] [--json]
+    .venv/bin/python benchmarks/soak.py realtime [--duration 1800] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from runtime import logs
+from runtime.config import PressConfig, load_config
+from runtime.faults import FaultCode
+from runtime.loop import ControlLoop
+from runtime.stages import Stage
+from runtime.telemetry import RECORD_DTYPE
+
+_WARMUP_STROKES = 20
+
+
+def rss_kib(pid: int | str = "self") -> int:
+    """Resident set size of a process from ``/proc/PID/status``, KiB (0 if unreadable)."""
+    try:
+        with open(f"/proc/{pid}/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
+
+
+class RecordCounter:
+    """Counts the rows of every completed stroke as the loop hands it to the writer (the expected records)."""
+
+    def __init__(self, loop: ControlLoop) -> None:
+        self.strokes = 0
+        self.records = 0
+        self._inner = loop.writer.stroke_done
+        loop.writer.stroke_done = self._stroke_done  # instance attribute: the loop calls it through self.writer
+
+    def _stroke_done(self, stroke: int, first: int, end: int) -> None:
+        self.strokes += 1
+        self.records += end - first
+        self._inner(stroke, first, end)
+
+
+def check_newest_traces(data_dir: Path, summaries, n: int = 5) -> dict:
+    """The newest ``n`` trace files: header as the record layout, rows = the summary's record count."""
+    names = list(RECORD_DTYPE.names)
+    by_trace = {s.get("trace"): s for s in summaries if "trace" in s}
+    files = sorted(data_dir.glob("stroke-*.csv"))
+    checked, problems = 0, []
+    for path in files[-n:]:
+        lines = path.read_text(encoding="ascii").splitlines()
+        if lines[0].split(",") != names:
+            problems.append(f"{path.name}: header {lines[0]!r}")
+        s = by_trace.get(str(path))
+        if s is not None and s["records"] != len(lines) - 1:
+            problems.append(f"{path.name}: {len(lines) - 1} rows, summary says {s['records']}")
+        checked += 1
+    return {"files_on_disk": len(files), "checked": checked, "problems": problems}
+
+
+def _config(args, data_dir: Path) -> PressConfig:
+    cfg = load_config(args.config) if args.config else PressConfig()
+    d = cfg.model_dump()
+    d["telemetry"]["data_dir"] = str(data_dir)
+    return PressConfig.model_validate(d)
+
+
+def _summary(loop: ControlLoop, counter: RecordCounter, data_dir: Path, rss: dict, wall_s: float, extra: dict) -> dict:
+    st, w = loop.stats, loop.writer
+    rss_growth = 100.0 * (rss["end_kib"] - rss["warm_kib"]) / rss["warm_kib"] if rss["warm_kib"] else None
+    return {
+        **extra,
+        "wall_s": round(wall_s, 1),
+        "strokes": st.strokes,
+        "strokes_per_s": round(st.strokes / wall_s, 2) if wall_s > 0 else None,
+        "cycles": st.cycles,
+        "late_cycles": st.late_cycles,
+        "late_cycle_pct": round(100.0 * st.late_cycles / max(st.cycles, 1), 4),
+        "faults": [{"t_s": round(t, 3), "code": c, "name": FaultCode(c).name, "cause": why} for t, c, why in st.faults],
+        "reconnects": st.reconnects,
+        "rss_kib": rss,
+        "rss_growth_pct": None if rss_growth is None else round(rss_growth, 2),
+        "records": {
+            "strokes_completed": st.strokes,
+            "strokes_handed_to_writer": counter.strokes,
+            "strokes_written": w.strokes_written,
+            "strokes_lost": w.strokes_lost,
+            "expected": counter.records,
+            "written": w.records_written,
+            "lost": w.records_lost,
+            "written_equals_expected": w.records_written == counter.records and w.strokes_written == st.strokes,
+        },
+        "traces": check_newest_traces(data_dir, list(w.summaries)),
+    }
+
+
+def _progress(loop: ControlLoop, t0: float, note: str = "") -> None:
+    st = loop.stats
+    print(
+        f"[soak] {time.perf_counter() - t0:8.1f} s  strokes {st.strokes:6d}  cycles {st.cycles:9d}  "
+        f"late {st.late_cycles:5d}  faults {len(st.faults):3d}  rss {rss_kib() / 1024:7.1f} MiB {note}",
+        file=sys.stderr,
+        flush=True,
+    )
+
+
+def soak_lockstep(args, data_dir: Path) -> dict:
+    """``args.strokes`` strokes on the lockstep soft-PLC; faults cleared by reset + a new cycle_start edge."""
+    from hil_sim.lockstep import LockstepSim
+
+    cfg = _config(args, data_dir)
+    sim = LockstepSim(seed=args.seed, io_timeout_s=cfg.plc.io_timeout_s, connect_timeout_s=cfg.plc.connect_timeout_s)
+    sim.set_inputs(cycle_start=False)
+    loop = ControlLoop(cfg, sim.link, sim.clock)
+    counter = RecordCounter(loop)
+    rss = {"start_kib": rss_kib(), "warm_kib": 0, "end_kib": 0}
+    t0 = time.perf_counter()
+    loop.start()
+    try:
+        for _ in range(5):
+            loop.tick()
+        sim.set_inputs(cycle_start=True)
+        next_report = args.report_every
+        while loop.stats.strokes < args.strokes:
+            loop.tick()
+            if loop.machine.stage in (Stage.FAULT, Stage.HALT):
+                _progress(loop, t0, f"FAULT {loop.machine.fault_code.name}: reset + new cycle_start")
+                _recover_lockstep(sim, loop)
+            if not rss["warm_kib"] and loop.stats.strokes >= _WARMUP_STROKES:
+                rss["warm_kib"] = rss_kib()
+            if loop.stats.strokes >= next_report:
+                _progress(loop, t0)
+                next_report += args.report_every
+    finally:
+        loop.stop()
+    wall = time.perf_counter() - t0
+    rss["end_kib"] = rss_kib()
+    extra = {"mode": "lockstep", "seed": args.seed, "rate_hz": cfg.loop.rate_hz, "sim_s": round(sim.t, 1)}
+    return _summary(loop, counter, data_dir, rss, wall, extra)
+
+
+def _recover_lockstep(sim, loop: ControlLoop) -> None:
+    sim.clear()
+    sim.pulse_reset(0.05)
+    for _ in range(int(0.5 * loop.cfg.loop.rate_hz)):
+        loop.tick()
+        if loop.machine.stage is Stage.IDLE:
+            break
+    sim.set_inputs(cycle_start=False)
+    for _ in range(5):
+        loop.tick()
+    sim.set_inputs(cycle_start=True)
+
+
+def soak_realtime(args, data_dir: Path) -> dict:
+    """``args.duration`` seconds against ``fbpress sim serve`` over S7 on the wall clock."""
+    from hil_sim.realtime import SoftPlcProcess
+    from runtime.clock import MonotonicClock
+    from runtime.s7link import S7Link
+
+    proc = SoftPlcProcess.start("--seed", str(args.seed), "--log-level", "warning")
+    cfg = _config(args, data_dir)
+    d = cfg.model_dump()
+    d["plc"].update(host=proc.host, port=proc.port)
+    cfg = PressConfig.model_validate(d)
+    p = cfg.plc
+    link = S7Link(p.host, p.port, io_timeout_s=p.io_timeout_s, connect_timeout_s=p.connect_timeout_s)
+    loop = ControlLoop(cfg, link, MonotonicClock())
+    counter = RecordCounter(loop)
+    rss = {"start_kib": rss_kib(), "warm_kib": 0, "end_kib": 0}
+    plc_rss = {"warm_kib": 0, "end_kib": 0}
+    helper: threading.Thread | None = None
+    t0 = time.perf_counter()
+    plc_final = None
+    try:
+        proc.set_inputs(cycle_start=False)
+        loop.start()
+        t_end = loop.clock.now() + args.duration
+        next_report = time.perf_counter() + args.report_every_s
+        armed = False
+        recovering = False
+        while loop.clock.now() < t_end:
+            loop.tick()
+            if not armed and loop.stats.cycles > 50:
+                proc.set_inputs(cycle_start=True)  # one blocking call, before any stroke
+                armed = True
+            stage = loop.machine.stage
+            if stage in (Stage.FAULT, Stage.HALT) and not recovering:
+                _progress(loop, t0, f"FAULT {loop.machine.fault_code.name}: reset + new cycle_start")
+                recovering = True
+                # Operator actions over the control pipe run beside the loop, never inside a cycle.
+                helper = threading.Thread(target=_recover_realtime, args=(proc,), daemon=True)
+                helper.start()
+            elif recovering and helper is not None and not helper.is_alive() and stage not in (Stage.FAULT, Stage.HALT):
+                recovering = False
+            if not rss["warm_kib"] and loop.stats.strokes >= _WARMUP_STROKES:
+                rss["warm_kib"] = rss_kib()
+                plc_rss["warm_kib"] = rss_kib(proc.proc.pid)
+            if time.perf_counter() >= next_report:
+                _progress(loop, t0)
+                next_report += args.report_every_s
+        plc_rss["end_kib"] = rss_kib(proc.proc.pid)
+    finally:
+        loop.stop()
+        if helper is not None:
+            helper.join(5.0)
+        plc_final = proc.stop()
+    wall = time.perf_counter() - t0
+    rss["end_kib"] = rss_kib()
+    plc = plc_final or {}
+    extra = {
+        "mode": "realtime",
+        "seed": args.seed,
+        "rate_hz": cfg.loop.rate_hz,
+        "duration_s": args.duration,
+        "soft_plc": {
+            "rss_kib": plc_rss,
+            **{k: plc.get(k) for k in ("drift_pct", "max_lag_s", "lag_p99_s", "pc_watchdog_tripped", "runner_error")},
+        },
+    }
+    return _summary(loop, counter, data_dir, rss, wall, extra)
+
+
+def _recover_realtime(proc) -> None:
+    with contextlib.suppress(RuntimeError):
+        proc.clear()
+        proc.pulse_reset(0.05)
+        time.sleep(0.3)
+        proc.set_inputs(cycle_start=False)
+        time.sleep(0.05)
+        proc.set_inputs(cycle_start=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("mode", choices=("lockstep", "realtime"))
+    ap.add_argument("--strokes", type=int, default=10_000, help="lockstep: strokes to run (default 10000)")
+    ap.add_argument("--duration", type=float, default=1800.0, help="realtime: seconds to run (default 1800)")
+    ap.add_argument("--seed", type=int, default=0, help="plant sensor-noise seed (default 0)")
+    ap.add_argument("--config", default=None, help="runtime TOML (default: built-in defaults)")
+    ap.add_argument("--data-dir", default=None, help="trace directory (default: a temporary one, removed)")
+    ap.add_argument("--report-every", type=int, default=500, help="lockstep: progress line every N strokes")
+    ap.add_argument("--report-every-s", type=float, default=60.0, help="realtime: progress line every S seconds")
+    ap.add_argument("--json", action="store_true", help="one-line JSON (default: indented)")
+    args = ap.parse_args(argv)
+    logs.configure("console", "warning")
+    with contextlib.ExitStack() as stack:
+        if args.data_dir:
+            data_dir = Path(args.data_dir)
+        else:
+            data_dir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="fbpress-soak-")))
+        os.umask(0o027)
+        out = soak_lockstep(args, data_dir) if args.mode == "lockstep" else soak_realtime(args, data_dir)
+    print(json.dumps(out, indent=None if args.json else 2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
