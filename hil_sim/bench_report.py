@@ -405,9 +405,28 @@ def markdown(doc: dict[str, Any]) -> str:
         ),
         "",
     ]
+    rt = _soft_plc_lines(doc)
+    if rt:
+        lines += ["Soft-PLC process (its plant clock behind the wall clock, sampled at each scan wake):", ""]
+        lines += [f"* {x}" for x in rt] + [""]
     if doc["plots"]:
         lines += ["## Figures", ""] + [f"![{Path(p).stem}]({Path(p).name})" for p in doc["plots"]] + [""]
     return "\n".join(lines)
+
+
+def _soft_plc_lines(doc: dict[str, Any]) -> list[str]:
+    out = []
+    for name, c in doc["controllers"].items():
+        sp = c.get("soft_plc")
+        if not sp:
+            continue
+        ms = {k: _num(None if sp.get(k) is None else 1e3 * sp[k], ".2f") for k in ("lag_median_s", "lag_p99_s")}
+        out.append(
+            f"soft-PLC ({name}): lag median {ms['lag_median_s']} ms, p99 {ms['lag_p99_s']} ms, "
+            f"max {_num(None if sp.get('max_lag_s') is None else 1e3 * sp['max_lag_s'], '.1f')} ms, "
+            f"drift {_num(sp.get('drift_pct'), '.3f')} %"
+        )
+    return out
 
 
 # ---------------------------------------------------------------------------
@@ -456,6 +475,7 @@ def summary(doc: dict[str, Any]) -> str:
         + f"  (≥ {acc['rms_ratio_at_least']:g}× in FA, DT, BL: {verdict})",
         f"loop: {_num(lp['rate_hz'], '.1f')} Hz, late {_num(lp['late_cycle_pct'], '.3f')} %, "
         f"compute median {_num(lp['compute_median_us'], '.0f')} µs, p99 {_num(lp['compute_p99_us'], '.0f')} µs",
+        *_soft_plc_lines(doc),
         f"wrote {doc['table']}, {b['json']}, {len(doc['traces'])} trace(s), {len(doc['plots'])} plot(s)",
     ]
     return "\n".join(out)

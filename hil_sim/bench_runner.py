@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from runtime.config import PressConfig
+from runtime.faults import FaultCode
 from runtime.loop import ControlLoop, LoopStats
 from runtime.stages import Stage
 
@@ -151,6 +152,13 @@ class ControllerRun:
         return sum(a.outcome == "completed" for a in self.attempts)
 
 
+def _fault_name(code: int) -> str:
+    try:
+        return f"{FaultCode(code).name}, code {code}"
+    except ValueError:
+        return f"fault code {code}"
+
+
 class _Operator:
     """The loop's observer that plays the press operator (see the module docstring)."""
 
@@ -207,7 +215,7 @@ class _Operator:
         if len(loop.stats.faults) > self._faults_seen:
             self._faults_seen = len(loop.stats.faults)
             _, code, cause = loop.stats.faults[-1]
-            self._finish(loop, n + 1, "fault", f"{cause} (fault code {code})")
+            self._finish(loop, n + 1, "fault", f"{cause} ({_fault_name(code)})")
             self.set_inputs(cycle_start=False)
             self.pulse_reset()
             self.state, self.t_fault, self.t_reset = "recovering", t, t
