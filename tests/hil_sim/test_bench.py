@@ -83,12 +83,16 @@ def _read_csv(path: Path) -> tuple[list[str], dict[str, np.ndarray], list[str]]:
 
 def test_trace_columns_and_content(bench):
     doc, _ = bench
+    outcome = {s["trace"]: s["outcome"] for c in doc["controllers"].values() for s in c["per_stroke"]}
     for p in doc["traces"]:
         header, cols, stages = _read_csv(Path(p))
         assert tuple(header) == TRACE_COLUMNS
         assert cols["t_s"][0] == 0.0 and np.all(np.diff(cols["t_s"]) > 0)
-        assert stages[0] == "FA" and {"DT", "BL", "FR"} <= set(stages)
-        assert set(stages) <= {s.name for s in Stage}
+        assert stages[0] == "FA" and set(stages) <= {s.name for s in Stage}
+        if outcome[p] == "completed":  # a whole stroke, landed
+            assert {"DT", "BL", "FR"} <= set(stages) and stages[-1] == "IDLE"
+        else:  # a fault ends the trace in FAULT (or HALT)
+            assert stages[-1] in ("FAULT", "HALT")
         assert all(np.isfinite(v).all() for v in cols.values())
 
 
@@ -105,42 +109,65 @@ def test_true_speed_is_the_plants_motion_at_the_sample(bench):
     assert np.sqrt(np.mean((dq[:-5] - shifted) ** 2)) > np.sqrt(np.mean((dq - mid) ** 2))
 
 
+def _stroke_csv(stroke: dict) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """The stroke's CSV columns and stage codes, cut at the first FAULT/HALT (as the bench judges it)."""
+    _, cols, stages = _read_csv(Path(stroke["trace"]))
+    st = np.array([int(Stage[s]) for s in stages])
+    stop = np.flatnonzero(np.isin(st, (int(Stage.FAULT), int(Stage.HALT))))
+    n = int(stop[0]) if stop.size else len(st)
+    return {k: v[:n] for k, v in cols.items()}, st[:n]
+
+
 def test_figures_recomputed_from_the_csv_match_the_json(bench):
     doc, _ = bench
     profile = SpeedProfile(ProfileConfig())
-    codes = {s.name: int(s) for s in Stage}
+    compared = 0
     for name in ("open-loop", "pid"):
         stroke = doc["controllers"][name]["per_stroke"][0]
-        _, cols, stages = _read_csv(Path(stroke["trace"]))
-        st = np.array([codes[s] for s in stages])
+        cols, st = _stroke_csv(stroke)
         win = stroke_windows(cols["t_s"], cols["position_m"], st, profile)
-        for key, speed, block in (("FA", "speed_true_m_s", "stages"), ("DT", "speed_est_m_s", "stages_est")):
-            a, b = win[key]
-            m = response_metrics(
-                cols["t_s"][a:b], cols[speed][a:b], profile.plateau(Stage[key]), reference_m_s=cols["target_m_s"][a:b]
-            )
-            got = stroke[block][key]
-            assert got["rms_error_mm_s"] == pytest.approx(m.rms_error_mm_s, rel=1e-6)
-            assert got["overshoot_pct"] == pytest.approx(m.overshoot_pct, rel=1e-6, abs=1e-9)
-            if m.settled:
-                assert got["settling_s"] == pytest.approx(m.settling_s, abs=1e-9)
-            else:
-                assert got["settling_s"] is None
+        for key in ("FA", "DT", "FR"):
+            for speed, block in (("speed_true_m_s", "stages"), ("speed_est_m_s", "stages_est")):
+                got = stroke[block][key]
+                if key not in win or win[key][1] >= len(st) or win[key][1] - win[key][0] < 2:
+                    assert got["rms_error_mm_s"] is None  # not reached or cut short: not measured
+                    continue
+                a, b = win[key]
+                m = response_metrics(
+                    cols["t_s"][a:b],
+                    cols[speed][a:b],
+                    profile.plateau(Stage[key]),
+                    reference_m_s=cols["target_m_s"][a:b],
+                )
+                assert got["rms_error_mm_s"] == pytest.approx(m.rms_error_mm_s, rel=1e-6)
+                assert got["overshoot_pct"] == pytest.approx(m.overshoot_pct, rel=1e-6, abs=1e-9)
+                if m.settled:
+                    assert got["settling_s"] == pytest.approx(m.settling_s, abs=1e-9)
+                else:
+                    assert got["settling_s"] is None and got["steady_min_pct"] is None
+                compared += 1
         # one stroke: the aggregate is that stroke
         assert doc["controllers"][name]["stages"]["FA"]["rms_error_mm_s"] == stroke["stages"]["FA"]["rms_error_mm_s"]
+    assert compared >= 2  # FA at least, for both controllers
 
 
 def test_bl_is_split_at_the_plants_tool_contact(bench):
     doc, _ = bench
-    stroke = doc["controllers"]["open-loop"]["per_stroke"][0]
-    _, cols, stages = _read_csv(Path(stroke["trace"]))
-    bl = [i for i, s in enumerate(stages) if s == "BL"]
-    tc = stroke["contact_t_s"]
-    assert tc is not None
-    i = int(np.searchsorted(cols["t_s"], tc - 1e-9))
-    assert i in bl and i != bl[0]  # open loop enters BL below the tool: a no-load part exists
-    # contact is where the slide reaches the tool (0.060 m in the bundled plant), within a sample's travel
-    assert cols["position_m"][i] == pytest.approx(0.060, abs=0.0005)
+    touch = 0.060  # tool.touch_position_m of the bundled plant
+    for c in doc["controllers"].values():
+        stroke = c["per_stroke"][0]
+        cols, st = _stroke_csv(stroke)
+        bl = np.flatnonzero(st == int(Stage.BL))
+        tc = stroke["contact_t_s"]
+        if tc is None:  # no contact seen: BL not reached, or the slide never got to the tool in BL
+            assert bl.size == 0 or cols["position_m"][bl].max() < touch + 0.0005
+            assert stroke["stages"]["BL_load"]["rms_error_mm_s"] is None
+            continue
+        i = int(np.searchsorted(cols["t_s"], tc - 1e-9))
+        assert i in bl
+        # contact is where the slide reaches the tool, within what the BTL7 reading lags the truth
+        assert cols["position_m"][i] == pytest.approx(touch, abs=0.0005)
+        assert np.all(cols["position_m"][bl[0] : i] < touch + 0.0005)
 
 
 def test_table_has_table9_rows_with_the_paper_values_and_a_fuzzy_row(bench):
@@ -153,17 +180,23 @@ def test_table_has_table9_rows_with_the_paper_values_and_a_fuzzy_row(bench):
     assert "not run" in fuzzy
     fa = next(x for x in md.splitlines() if x.startswith("| FA (PID) |"))
     rms = doc["controllers"]["pid"]["stages"]["FA"]["rms_error_mm_s"]
-    assert f"{rms:.2f}" in fa
+    assert (f"| {rms:.2f} |" if rms is not None else "not measured") in fa
 
 
 def test_rms_ratio_is_open_loop_over_pid(bench):
     doc, _ = bench
     c = doc["controllers"]
+    ratio = doc["rms_ratio_open_loop_to_pid"]
     for k in ("FA", "DT", "BL", "FR"):
         a, b = c["open-loop"]["stages"][k]["rms_error_mm_s"], c["pid"]["stages"][k]["rms_error_mm_s"]
-        assert doc["rms_ratio_open_loop_to_pid"][k] == pytest.approx(a / b)
-    met = all(doc["rms_ratio_open_loop_to_pid"][k] >= 3.0 for k in ("FA", "DT", "BL"))
-    assert doc["acceptance"]["met"] is met
+        if a is None or b is None:
+            assert ratio[k] is None
+        else:
+            assert ratio[k] == pytest.approx(a / b)
+    if any(ratio[k] is None for k in ("FA", "DT", "BL")):
+        assert doc["acceptance"]["met"] is None
+    else:
+        assert doc["acceptance"]["met"] is all(ratio[k] >= 3.0 for k in ("FA", "DT", "BL"))
 
 
 def test_fuzzy_not_available_is_reported_not_replaced(tmp_path, monkeypatch):
@@ -229,5 +262,5 @@ def test_cli_exit_codes_and_json_on_stdout(tmp_path, capsys):
     assert rc == 0
     cap = capsys.readouterr()
     doc = json.loads(cap.out)
-    assert doc["controllers"]["open-loop"]["strokes"] == 1
+    assert doc["controllers"]["open-loop"]["attempted"] == 1
     assert "open loop / PID rms" in cap.err  # the summary goes to stderr with --json
