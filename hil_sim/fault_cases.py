@@ -184,7 +184,14 @@ def recover(ctx: Ctx, rig: Rig, out: Outcome, *, respawn: bool = False) -> None:
     rig.pulse_reset(0.05)
     idle = rig.run_until(lambda: rig.stage is Stage.IDLE, max_s=3.0)
     rig.new_cycle_start()
-    moved = idle and rig.run_until(lambda: rig.stage in MOTION_STAGES, max_s=2.0)
+
+    def started_or_only_the_slide_waits() -> bool:
+        if rig.stage in MOTION_STAGES:
+            return True
+        return not at_bdc and rig.loop.machine.why_idle(rig.loop.inputs).startswith("slide not at BDC")
+
+    idle and rig.run_until(started_or_only_the_slide_waits, max_s=2.0)
+    moved = idle and rig.stage in MOTION_STAGES
     why = "" if moved else rig.loop.machine.why_idle(rig.loop.inputs)
     out.extra["why_idle_after_reset"] = why or None
     if moved:
@@ -935,13 +942,17 @@ def _signal_realtime(ctx: Ctx, sig: int) -> Outcome:
         plc.stop()
     if out.onset is not None:
         off = sum(offsets) / len(offsets)
-        trips = [
-            _epoch(e["timestamp"]) - off for e in _parse_log(plc.log_text()) if e.get("event") == "pc_watchdog_tripped"
-        ]
-        trips = [t for t in trips if t > out.onset]
-        out.extra["plc_watchdog_tripped_after_ms"] = round((trips[0] - out.onset) * 1e3, 3) if trips else None
+        events = [e for e in _parse_log(plc.log_text()) if e.get("event") == "pc_watchdog_tripped"]
+        trips = [(_epoch(e["timestamp"]) - off, float(e.get("stalled_s", 0.0))) for e in events]
+        trips = [(t, stalled) for t, stalled in trips if t > out.onset]
+        out.extra["plc_watchdog_tripped_after_ms"] = round((trips[0][0] - out.onset) * 1e3, 3) if trips else None
         if sig == signal.SIGKILL:
-            out.detected = out.safe = out.plc_safe = trips[0] if trips else None
+            out.detected = out.safe = out.plc_safe = trips[0][0] if trips else None
+        elif trips and out.safe is not None:
+            # The PLC logs how long the PC heartbeat had stood still when its watchdog tripped: the scan
+            # that last saw it change is the one that applied the service's last block, the safe one.
+            out.extra["monitor_saw_safe_after_ms"] = round((out.safe - out.onset) * 1e3, 3)
+            out.detected = out.safe = out.plc_safe = trips[0][0] - trips[0][1]
         else:
             out.plc_safe = out.safe
     return out

@@ -525,3 +525,36 @@ def test_a_safety_input_always_ends_motion_in_the_same_step(seq):
         unsafe = inp.estop or inp.fault_latched or inp.pc_watchdog_tripped or inp.supervision_fault != FaultCode.NONE
         if unsafe and before is not Stage.FAULT:
             assert after is Stage.FAULT, (k, before, inp)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="runtime/telemetry.py + runtime/config.py: telemetry.data_dir is not checked at load time, and "
+    "StrokeWriter._handle catches only OSError: a NUL in the path (valid TOML: \\u0000) raises ValueError, the "
+    "writer thread dies, and every later stroke waits in 'pending' forever, never written and never counted lost",
+)
+def test_a_config_that_loads_never_kills_the_trace_writer(tmp_path):
+    import time
+
+    from runtime.telemetry import Ring, StrokeWriter
+
+    path = tmp_path / "press.toml"
+    path.write_text(f'[telemetry]\ndata_dir = "{tmp_path}/a\\u0000b"\n', encoding="utf-8")
+    try:
+        cfg = load_config(path)
+    except ConfigError:
+        return  # refusing the value at load time is a correct answer too
+    ring = Ring(1024)
+    for i in range(10):
+        ring.write((i * 0.002, 1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0))
+    w = StrokeWriter(ring, cfg.telemetry)
+    w.start()
+    try:
+        for stroke in (1, 2):
+            w.stroke_done(stroke, 0, 10)
+        end = time.monotonic() + 2.0
+        while w.strokes_written + w.strokes_lost < 2 and time.monotonic() < end:
+            time.sleep(0.01)
+    finally:
+        w.close(1.0)
+    assert w.strokes_written + w.strokes_lost == 2, "a stroke vanished: neither written nor counted as lost"

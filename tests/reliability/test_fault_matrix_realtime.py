@@ -1,0 +1,60 @@
+"""The fault matrix in real time: the soft-PLC in its own process, the loop over S7 on the wall clock.
+
+A subset that covers what only real time shows — a real process killed and
+restarted, a half-open socket, the service as a process receiving signals, a CPU
+taken away by another process — with the same checks as in lockstep.  Each case
+is short: no healthy strokes before the fault (the lockstep suite checks the
+records), except SIGKILL, whose records are the point.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+pytestmark = pytest.mark.realtime
+
+OVERRUN = (
+    "runtime/loop.py: tick() re-anchors the deadline after a late cycle, so the next cycle's lateness is "
+    "measured against the re-anchored deadline and DEADLINE_OVERRUN never fires (here: a 30 ms SCHED_FIFO "
+    "load on the loop's CPU mid-BL goes unnoticed)"
+)
+
+CASES = [
+    ("plc-kill", 0),
+    ("plc-freeze", 0),
+    ("plc-restart", 0),
+    ("sensor-nan", 0),
+    ("estop-DT", 0),
+    pytest.param("overrun", 0, marks=pytest.mark.xfail(strict=True, reason=OVERRUN)),
+    ("sigterm", 0),
+    ("sigkill", 1),
+]
+
+
+@pytest.mark.parametrize(("name", "strokes_before"), CASES)
+def test_fault_case_in_real_time(matrix_result, name, strokes_before):
+    doc = matrix_result(name, mode="realtime", strokes_before=strokes_before)
+    story = {k: doc.get(k) for k in ("errors", "notes", "failed_preludes", "late_cycles")}
+    assert doc["skipped"] is None, doc["skipped"]
+    assert doc["fault_code"] in doc["expected_codes"], (doc["fault_name"], story)
+    assert doc["detected_after_ms"] is not None and doc["safe_after_ms"] is not None, story
+    if doc["bound_ms"] is not None:
+        assert doc["safe_after_ms"] <= doc["bound_ms"], (doc["safe_after_ms"], doc["bound_rule"], story)
+    assert doc["resumed_without_reset"] is False, story
+    assert doc["recovers_after_reset"] is True, story
+    assert doc["final_block_safe"] is not False, story
+    assert doc["records_lost"] == 0 and doc["trace_problems"] in ([], None), story
+    assert doc["errors"] == [], story
+
+
+def test_sigkill_in_real_time_trips_the_plc_watchdog_and_keeps_the_completed_stroke(matrix_result):
+    from hil_sim.plc import PlcConfig
+
+    doc = matrix_result("sigkill", mode="realtime", strokes_before=1)
+    wd_ms = PlcConfig().watchdog_timeout_s * 1e3
+    assert doc["exit_code"] == -9
+    # the PLC scans every ms and the plant clock may lag the wall a few ms on a busy machine
+    assert wd_ms - 2.0 <= doc["plc_watchdog_tripped_after_ms"] <= wd_ms + 10.0
+    assert doc["plc_outputs_live_after"] is False
+    assert doc["strokes_completed"] == 1 and doc["traces_intact"] == 1 and doc["summaries_logged"] == 1
+    assert doc["stage_after_restart"] == "FAULT"
