@@ -36,7 +36,8 @@ class SupervisionConfig(BaseModel):
     pressure_min_Pa: float = Field(-2e5, description="lowest plausible gauge pressure")
     pressure_max_Pa: float = Field(400e5, description="highest plausible gauge pressure")
     overrun_cycles: int = Field(
-        3, ge=1, le=100, description="this many consecutive cycles late by more than one period -> DEADLINE_OVERRUN"
+        3, ge=1, le=100,
+        description="this many consecutive deadlines missed (a cycle n periods late misses n) -> DEADLINE_OVERRUN",
     )
     stuck_cycles: int = Field(
         40, ge=5, le=10000,
@@ -116,9 +117,13 @@ class Supervisor:
         return FaultCode.NONE
 
     def check_timing(self, lateness_s: float, period_s: float) -> FaultCode:
-        """``lateness_s``: how late this cycle started against its absolute deadline."""
+        """``lateness_s``: how late this cycle started against its absolute deadline.
+
+        A cycle that starts ``n`` whole periods late has missed ``n``
+        deadlines in a row: one 30 ms stall at 500 Hz counts as 15 overruns.
+        """
         if lateness_s > period_s:
-            self._late_run += 1
+            self._late_run += int(lateness_s / period_s)
             if self._late_run >= self.cfg.overrun_cycles:
                 return FaultCode.DEADLINE_OVERRUN
         else:

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import structlog
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 RECORD_DTYPE = np.dtype(
     [
@@ -55,6 +55,13 @@ class TelemetryConfig(BaseModel):
         1 << 16, ge=1024, le=1 << 22,
         description="per-cycle records held in memory (must exceed the longest stroke plus writer lag)",
     )
+
+    @field_validator("data_dir")
+    @classmethod
+    def _usable_path(cls, v: Path) -> Path:
+        if "\0" in str(v):
+            raise ValueError("a path cannot contain a NUL character")
+        return v
 
 
 class Ring:
@@ -124,6 +131,7 @@ class StrokeWriter:
         self.records_lost = 0
         self.summaries: collections.deque[dict] = collections.deque(maxlen=64)
         self._dir_ready = False
+        self._offset = 0
 
     # -- called from the loop (cheap, never blocks) -----------------------
     def stroke_done(self, stroke: int, first: int, end: int) -> None:
@@ -164,6 +172,15 @@ class StrokeWriter:
                 return
 
     def _handle(self, stroke: int, first: int, end: int) -> None:
+        try:
+            self._handle_one(stroke, first, end)
+        except Exception as exc:  # the writer thread must outlive any one stroke
+            self.strokes_lost += 1
+            self.records_lost += end - first
+            reason = f"{type(exc).__name__}: {exc}"
+            self.log.error("stroke_trace_lost", stroke=stroke, records=end - first, reason=reason)
+
+    def _handle_one(self, stroke: int, first: int, end: int) -> None:
         rec = self.ring.copy_span(first, end)
         if rec is None:
             self.strokes_lost += 1
@@ -196,8 +213,11 @@ class StrokeWriter:
         d = self.cfg.data_dir
         if not self._dir_ready:
             d.mkdir(mode=0o750, parents=True, exist_ok=True)
+            # Number on from the traces already there, so a restarted service
+            # never overwrites the strokes of the run before it.
+            self._offset = max((_trace_number(p) for p in d.glob("stroke-*.csv")), default=0)
             self._dir_ready = True
-        path = d / f"stroke-{stroke:07d}.csv"
+        path = d / f"stroke-{self._offset + stroke:07d}.csv"
         tmp = path.with_suffix(".csv.tmp")
         names = rec.dtype.names
         # Write-then-rename: a reader (or a crash) never sees half a trace.
@@ -215,3 +235,10 @@ class StrokeWriter:
         for old in traces[: max(0, len(traces) - self.cfg.keep_strokes)]:
             with contextlib.suppress(OSError):
                 old.unlink()
+
+
+def _trace_number(path: Path) -> int:
+    try:
+        return int(path.stem.split("-", 1)[1])
+    except (IndexError, ValueError):
+        return 0
