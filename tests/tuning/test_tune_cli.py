@@ -1,0 +1,82 @@
+"""``fbpress tune`` end to end: JSON report, a config the service accepts on SIGHUP, clear errors."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from runtime.cli import main
+from runtime.config import load_config
+from runtime.service import check_reload
+
+_IN = """\
+# commissioning file of press 3
+[control.DT]   # detection
+output_min = -2500.0
+output_max = 2500.0
+slew_per_s = 50000.0
+derivative_filter_s = 0.01
+
+[control.DT.gains]
+Kp = 5000.0  # rpm per m/s
+Ki = 300000.0
+Kd = 0.0
+"""
+
+_TINY = ["--population", "4", "--generations", "1", "--workers", "1", "--no-progress"]
+
+
+def test_tune_writes_a_config_that_differs_only_in_the_gains_and_reloads(tmp_path, capsys):
+    src, out = tmp_path / "in.toml", tmp_path / "out.toml"
+    src.write_text(_IN, encoding="utf-8")
+    rc = main(["tune", "--stage", "DT", "--config", str(src), "--out", str(out), "--json", *_TINY])
+    assert rc == 0
+    rep = json.loads(capsys.readouterr().out)
+    r = rep["stages"]["DT"]
+    assert set(r["gains"]) == {"Kp", "Ki", "Kd"}
+    for k in ("cost_before", "cost_after", "generations", "evaluations", "history"):
+        assert k in r
+    assert rep["seconds"] > 0
+    assert r["history"][0]["generation"] == 0 and "best_cost" in r["history"][-1]
+
+    text = out.read_text(encoding="utf-8")
+    assert text.startswith("# commissioning file of press 3\n[control.DT]   # detection\n")
+    assert "Kp = " in text and "# rpm per m/s" in text
+    assert main(["check-config", str(out)]) == 0
+    _, result = check_reload(load_config(src), str(out))
+    assert result.accepted, result.errors
+    changed = set(result.changed)
+    assert changed <= {"control.DT.gains.Kp", "control.DT.gains.Ki", "control.DT.gains.Kd"}
+    assert bool(changed) == r["improved"]
+    g = load_config(out).control.DT.gains
+    assert {"Kp": g.Kp, "Ki": g.Ki, "Kd": g.Kd} == r["gains"]
+
+
+def test_no_config_starts_from_the_defaults(tmp_path, capsys):
+    out = tmp_path / "out.toml"
+    assert main(["tune", "--stage", "FA", "--out", str(out), *_TINY]) == 0
+    summary = capsys.readouterr().out
+    assert "FA" in summary and "ITAE" in summary and str(out) in summary
+    assert main(["check-config", str(out)]) == 0
+
+
+def test_bad_bounds_are_reported_with_file_and_key_and_nothing_is_written(tmp_path, capsys):
+    src, out = tmp_path / "in.toml", tmp_path / "out.toml"
+    src.write_text("[tuning.BL]\nKp = [100.0, 10.0]\n", encoding="utf-8")
+    assert main(["tune", "--config", str(src), "--out", str(out), *_TINY]) == 2
+    err = capsys.readouterr().err
+    assert f"{src}: tuning.BL.Kp" in err and "exceeds upper bound" in err
+    assert not out.exists()
+
+
+def test_output_directory_must_exist(tmp_path, capsys):
+    assert main(["tune", "--out", str(tmp_path / "no" / "out.toml"), *_TINY]) == 2
+    assert "does not exist" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args", [["--population", "3"], ["--generations", "0"], ["--stage", "XX"]])
+def test_bad_budget_or_stage_is_an_argument_error(tmp_path, args):
+    with pytest.raises(SystemExit) as ei:
+        main(["tune", "--out", str(tmp_path / "o.toml"), *args])
+    assert ei.value.code == 2

@@ -1,0 +1,79 @@
+"""Tuning runs: same seed same gains, any number of processes same result, honest before/after."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hil_sim.plant import PlantConfig
+from runtime.config import PressConfig
+from tuning.tune_pool import EvaluatorPool, StageSpec
+from tuning.tune_run import TuneError, TuneOptions, tune, with_gains
+from tuning.tune_sim import reference_stroke
+
+_SMALL = {"population": 6, "generations": 2}
+
+
+@pytest.fixture(scope="module")
+def run_dt():
+    return tune(PressConfig(), PlantConfig(), TuneOptions(stages=("DT",), seed=11, workers=1, **_SMALL))
+
+
+def test_same_seed_gives_the_same_gains(run_dt):
+    again = tune(PressConfig(), PlantConfig(), TuneOptions(stages=("DT",), seed=11, workers=1, **_SMALL))
+    assert again[1]["stages"]["DT"]["gains"] == run_dt[1]["stages"]["DT"]["gains"]
+    assert again[1]["stages"]["DT"]["history"] == run_dt[1]["stages"]["DT"]["history"]
+    assert again[0] == run_dt[0]
+
+
+def test_another_seed_searches_elsewhere(run_dt):
+    other = tune(PressConfig(), PlantConfig(), TuneOptions(stages=("DT",), seed=12, workers=1, **_SMALL))
+    h_a = [h["best_gains"] for h in run_dt[1]["stages"]["DT"]["history"]]
+    h_b = [h["best_gains"] for h in other[1]["stages"]["DT"]["history"]]
+    assert h_a != h_b
+
+
+def test_report_and_config_agree_and_only_the_stage_gains_change(run_dt):
+    cfg, rep = run_dt
+    r = rep["stages"]["DT"]
+    assert set(rep["stages"]) == {"DT"}
+    assert r["cost_after"] <= r["cost_before"]
+    assert r["improved"] == (r["cost_after"] < r["cost_before"])
+    assert len(r["history"]) == r["generations"] + 1
+    assert r["evaluations"] == _SMALL["population"] + r["generations"] * (_SMALL["population"] - 2) + 2
+    best = [h["best_cost"] for h in r["history"]]
+    assert best == sorted(best, reverse=True)
+    g = cfg.control.DT.gains
+    assert {"Kp": g.Kp, "Ki": g.Ki, "Kd": g.Kd} == r["gains"]
+    assert cfg == with_gains(PressConfig(), "DT", g)
+
+
+def test_the_costs_do_not_depend_on_the_number_of_processes():
+    cfg = PressConfig()
+    ref = reference_stroke(cfg, PlantConfig(), stop_after="FA")
+    spec = StageSpec(cfg, PlantConfig(), ref.entries["FA"])
+    g = cfg.control.FA.gains
+    X = np.array([[g.Kp, g.Ki, g.Kd]]) * np.array([[1.0], [0.5], [1.5], [0.8], [1.2]])
+    with EvaluatorPool(1) as one:
+        one.set_stage(spec)
+        a = one.evaluate(X)
+    with EvaluatorPool(2) as two:
+        two.set_stage(spec)
+        b = two.evaluate(X)
+    np.testing.assert_array_equal(a.cost, b.cost)
+    np.testing.assert_array_equal(a.duration_s, b.duration_s)
+
+
+def test_a_stage_the_current_gains_never_reach_is_a_clear_error():
+    cfg = PressConfig()
+    limits = cfg.stages.time_limit_s.model_copy(update={"dt_s": 0.05})
+    cfg = cfg.model_copy(update={"stages": cfg.stages.model_copy(update={"time_limit_s": limits})})
+    with pytest.raises(TuneError, match=r"BL: the stroke with the current gains does not complete BL .*DT"):
+        tune(cfg, PlantConfig(), TuneOptions(stages=("BL",), workers=1, **_SMALL))
+
+
+def test_bad_options_are_refused():
+    with pytest.raises(ValueError, match="stages"):
+        TuneOptions(stages=("XX",))
+    with pytest.raises(ValueError, match="workers"):
+        TuneOptions(workers=0)
