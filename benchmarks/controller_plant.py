@@ -16,10 +16,19 @@ Prints per stage:
 * control — rms of (true speed − target), the largest overshoot beyond the
   target in the direction of motion, and the actuator command range.
 
+The controller reads the PLC's pressures through a state interface (as the
+runtime loop does), and FA's ramp waits for lift-off through a
+:class:`runtime.profile.RampClock` when the profile says so.  ``--preset table4``
+runs the paper's configuration (:func:`runtime.phased.table4_config`, FA ramp
+from FA entry, linear ramps) instead of the shipped defaults; ``--gain-scale``
+multiplies its (or the defaults') gains.  For the acceptance figures of the
+shipped defaults (the runtime's own loop, several strokes, seeds, parts and
+rates) see ``benchmarks/closed_loop_acceptance.py``.
+
 Usage::
 
-    .venv/bin/python benchmarks/controller_plant.py [--rate-hz 500] [--seed 0] [--bl pid|fuzzy]
-        [--handover integral_zero|bumpless] [--plot FILE.png]
+    .venv/bin/python benchmarks/controller_plant.py [--preset default|table4] [--rate-hz 500] [--seed 0]
+        [--bl pid|fuzzy] [--handover integral_zero|bumpless] [--gain-scale 1] [--plot FILE.png]
 """
 
 from __future__ import annotations
@@ -35,9 +44,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from hil_sim.lockstep import LockstepSim
 from runtime.estimator import EstimatorConfig, VelocityEstimator
+from runtime.hardware import PressState
 from runtime.layout import PcToPlc
-from runtime.phased import PhasedController, PhasedPidConfig, stage_vector
-from runtime.profile import ProfileConfig, SpeedProfile
+from runtime.phased import PhasedController, PhasedPidConfig, stage_vector, table4_config
+from runtime.profile import ProfileConfig, RampClock, SpeedProfile
 from runtime.stages import Stage, StageConfig
 
 _CODES = {"FA": Stage.FA, "DT": Stage.DT, "BL": Stage.BL, "FR": Stage.FR}
@@ -50,6 +60,7 @@ def run_stroke(
     estimator: EstimatorConfig | None = None,
     bl_controller=None,
     max_s: float = 8.0,
+    profile_config: ProfileConfig | None = None,
 ) -> dict[str, np.ndarray]:
     """One closed-loop stroke; returns per-cycle arrays (t, stage, x, v_true, v_est, v_raw, target, rpm, mA)."""
     sim = LockstepSim(seed=seed)
@@ -57,9 +68,11 @@ def run_stroke(
     scans_per_cycle = max(round(1.0 / rate_hz / scan), 1)
     dt = scans_per_cycle * scan
     control = control or PhasedPidConfig()
-    ctl = PhasedController(control, bl_controller=bl_controller)
+    state = PressState()
+    ctl = PhasedController(control, bl_controller=bl_controller, state=state)
     est = VelocityEstimator(estimator or EstimatorConfig())
-    stages, profile = StageConfig(), SpeedProfile(ProfileConfig())
+    pcfg = profile_config or ProfileConfig()
+    stages, profile, clock = StageConfig(), SpeedProfile(pcfg), RampClock(pcfg)
     cmd = PcToPlc()
     rows: list[tuple] = []
     stage: str | None = None
@@ -70,6 +83,8 @@ def run_stroke(
     while sim.t < max_s:
         sim.step_scans(scans_per_cycle)
         rep = sim.report()
+        state.fast_pressure_Pa = rep.fast_pressure_bar * 1e5
+        state.main_pressure_Pa = rep.main_pressure_bar * 1e5
         x = rep.slide_position_mm * 1e-3
         v = est.update(x, dt)
         v_raw = (x - x_prev) / dt if x_prev is not None else 0.0
@@ -90,7 +105,7 @@ def run_stroke(
             stage, t_entry = nxt, t
         if stage is None and rows:
             break
-        target = profile.target(_CODES[stage], x, t - t_entry)
+        target = profile.target(_CODES[stage], x, clock.ramp_time(_CODES[stage], t - t_entry, v))
         out = ctl.update(stage, target, v, dt)
         cmd.pc_heartbeat += 1
         cmd.pump_speed_rpm, cmd.valve_current_mA = out.pump_rpm, out.valve_mA
@@ -186,6 +201,7 @@ def scaled(control: PhasedPidConfig, factors: dict[str, float], tf: float | None
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--preset", choices=("default", "table4"), default="default")
     ap.add_argument("--rate-hz", type=float, default=500.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--bl", choices=("pid", "fuzzy"), default="pid")
@@ -193,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--gain-scale",
         default="1",
-        help="multiply Kp, Ki, Kd (1 = Table 4 in SI): one factor for all stages, or e.g. 'FA=1,DT=0.1,BL=0.1,FR=0'",
+        help="multiply Kp, Ki, Kd of the preset: one factor for all stages, or e.g. 'FA=1,DT=0.1,BL=0.1,FR=0'",
     )
     ap.add_argument("--tf", type=float, help="derivative filter time constant of every stage, s (default: config's)")
     ap.add_argument("--plot", help="write a PNG of speeds and commands")
@@ -202,7 +218,9 @@ def main(argv: list[str] | None = None) -> int:
         factors = {k: float(v) for k, v in (item.split("=") for item in args.gain_scale.split(","))}
     else:
         factors = dict.fromkeys(("FA", "DT", "BL", "FR"), float(args.gain_scale))
-    control = scaled(PhasedPidConfig(handover=args.handover), factors, args.tf)
+    base = table4_config() if args.preset == "table4" else PhasedPidConfig()
+    control = scaled(base.model_copy(update={"handover": args.handover}), factors, args.tf)
+    pcfg = ProfileConfig(fa_start="entry") if args.preset == "table4" else ProfileConfig()
     bl = None
     if args.bl == "fuzzy":
         from runtime.fuzzy import FuzzyConfig
@@ -210,10 +228,11 @@ def main(argv: list[str] | None = None) -> int:
 
         bl = FuzzyPid(control.BL, FuzzyConfig())
     t0 = time.perf_counter()
-    r = run_stroke(args.rate_hz, args.seed, control, bl_controller=bl)
+    r = run_stroke(args.rate_hz, args.seed, control, bl_controller=bl, profile_config=pcfg)
     wall = time.perf_counter() - t0
     print(
-        f"lockstep stroke, loop {args.rate_hz:g} Hz, seed {args.seed}, BL {args.bl}, handover {args.handover}, "
+        f"lockstep stroke, preset {args.preset}, loop {args.rate_hz:g} Hz, seed {args.seed}, BL {args.bl}, "
+        f"handover {args.handover}, "
         f"gains × {args.gain_scale}, Tf {args.tf}: "
         f"{r['t'][-1]:.2f} s simulated in {wall:.1f} s"
     )

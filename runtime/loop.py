@@ -41,7 +41,7 @@ from runtime.faults import FaultCode
 from runtime.hardware import PressCommand, PressHardware
 from runtime.link import Link, LinkError, LinkProtocolError, LinkTimeoutError
 from runtime.phased import PhasedController
-from runtime.profile import SpeedProfile
+from runtime.profile import RampClock, SpeedProfile
 from runtime.stages import MOTION_STAGES, Stage, StageInputs, StageMachine, k_s
 from runtime.supervision import Supervisor
 from runtime.telemetry import Ring, StrokeWriter
@@ -124,13 +124,15 @@ class ControlLoop:
         self.period = 1.0 / config.loop.rate_hz
         self.estimator = VelocityEstimator(config.estimator)
         self.profile = SpeedProfile(config.profile)
+        self.ramp = RampClock(config.profile)
         self.supervisor = Supervisor(config.supervision)
         bl = self._bl_override
         if bl is None and config.bl_controller == "fuzzy":
             from runtime.fuzzy_pid import FuzzyPid
 
             bl = FuzzyPid(config.control.BL, config.fuzzy)
-        self.controller = PhasedController(config.control, bl_controller=bl)
+        # The controller reads the measured pressures from the hardware state each cycle.
+        self.controller = PhasedController(config.control, bl_controller=bl, state=self.hw.state)
 
     def request_reload(self, config: PressConfig) -> None:
         """Apply ``config`` at the next IDLE (between strokes), never mid-stroke."""
@@ -185,8 +187,10 @@ class ControlLoop:
         self._deadline += self.period
         now = self.clock.now()
         if now > self._deadline + self.period:
-            # Hopelessly behind (e.g. a reconnect attempt blocked): re-anchor
-            # instead of firing a burst of catch-up cycles.
+            # Hopelessly behind (a stall): re-anchor instead of firing a burst
+            # of catch-up cycles, but carry the lateness to the next cycle so
+            # the supervisor still counts every deadline the stall missed.
+            self._carried_lateness = now - self._deadline
             self._deadline = now
         self.clock.sleep_until(self._deadline)
 
@@ -209,7 +213,8 @@ class ControlLoop:
             self._reload_now()
         clock, cmd, inp = self.clock, self.cmd, self.inputs
         t_start = clock.now()
-        lateness = t_start - self._deadline
+        lateness = max(t_start - self._deadline, self._carried_lateness)
+        self._carried_lateness = 0.0
         dt = t_start - self._last_t if self.stats.cycles else self.period
         self._last_t = t_start
         io_s = 0.0
@@ -267,7 +272,9 @@ class ControlLoop:
         # 5. update
         if stage in MOTION_STAGES and not fault:
             name = _STAGE_NAME[stage]
-            target = self.profile.target(stage, state.position_m, res.time_in_stage_s)
+            # FA's ramp may wait for lift-off (RampClock); other stages run on their time in stage
+            t_ramp = self.ramp.ramp_time(stage, res.time_in_stage_s, speed)
+            target = self.profile.target(stage, state.position_m, t_ramp)
             try:
                 out = self.controller.update(name, target, speed, dt)
                 cmd.pump_rpm, cmd.valve_mA = out.pump_rpm, out.valve_mA
@@ -310,6 +317,7 @@ class ControlLoop:
     _connect_thread: threading.Thread | None = None
     _connect_error: BaseException | None = None
     _internal_fault: FaultCode = FaultCode.NONE
+    _carried_lateness = 0.0
 
     def _record(self, t_start, stage, state, speed, dt, io_s) -> None:
         cmd = self.cmd

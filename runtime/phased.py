@@ -1,19 +1,30 @@
 """The paper's phased PID: the stage eigenvector K_s = [FA, DT, BL, FR] selects the controller.
 
 Shu et al. (2023), §2.3.1: one PID per stage of the stroke, each tuned for its
-own plant.  Two actuators share the slide:
+own plant, on top of a feed-forward.  Two actuators share the slide:
 
 * FA, DT, FR drive the servo pump P1 (``pump_rpm``, + lifts the slide), with
   YB1 closed (0 mA).  Feed-forward: the pump speed that delivers the target
   flow into the fast cylinders, ``n = 60·(A_f·v_target + q_leak)/D_p``.
 * BL drives the servo valve YB1 (``valve_mA``, 0..40 mA) with the pump at
-  0 rpm.  Feed-forward: ``bias + gain·v_target``.
+  0 rpm.  Feed-forward: the valve's no-load current-vs-speed line,
+  ``bias + gain·v_target`` (measured on the plant: 0.55 mA + 1225 mA per m/s).
+
+Three pressure terms (:mod:`runtime.pressure_terms`) are added to the
+paper's structure, each a switchable config section with a default: dynamic
+fast-pressure feedback in FA/DT/FR (damps the 11 Hz oil-column mode), the FA
+pre-load from rest (pressure loop until lift-off) and the BL compression
+feed-forward (main-pressure rate).  They read the measured pressures from a
+*state interface* — the object the hardware layer refreshes every cycle
+(``PressState``, given as ``state=``), as ros2_control's controllers read
+their state interfaces; without one they are inactive and the controller is
+the plain phased PID.
 
 Stage switches happen at cycle boundaries (the stage machine hands over the
 active stage each cycle) and are bumpless:
 
 * same actuator (FA → DT, DT → FR, FR → FA): the new controller starts from
-  the last command of that actuator;
+  the last command of that actuator (the pressure feedback keeps its state);
 * actuator change (DT → BL, BL → FR) and start from rest: the new controller
   starts from its own feed-forward — integral zero, derivative primed on the
   current speed, so nothing of the old controller carries over and there is no
@@ -25,14 +36,12 @@ active stage each cycle) and are bumpless:
 
 Gains
 -----
-The defaults are Table 4 of the paper, GA-tuned in AMESim.  The paper gives no
-units; its controller output is taken here as **percent of actuator full
-scale per m/s of speed error** (and per m, per m/s² for Ki and Kd), so
-
-    K_SI = K_paper × full scale / 100:   × 25 rpm for P1 (2500 rpm),  × 0.4 mA for YB1 (40 mA).
-
-E.g. FA Kp = 555.90 × 25 = 13 897.5 rpm per m/s.  See docs/controllers.md for
-how these gains fare on this plant.
+The shipped defaults are PI gains tuned on the lockstep plant (docs/controllers.md
+tells how and how they relate to the paper).  The paper's GA-tuned Table 4 is
+kept as :data:`PAPER_TABLE4`, in SI by :func:`paper_gains` (its output read as
+percent of actuator full scale: × 25 rpm for P1, × 0.4 mA for YB1), and as a
+whole configuration by :func:`table4_config` — which, on this plant, puts FA,
+DT and FR into a 10–11 Hz limit cycle.
 """
 
 from __future__ import annotations
@@ -41,9 +50,17 @@ import math
 from dataclasses import dataclass
 from typing import Literal, Protocol, runtime_checkable
 
+import structlog
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from runtime.pid import Pid, PidConfig, PidGains
+from runtime.pressure_terms import (
+    CompressionFeedforward,
+    CompressionFeedforwardConfig,
+    PreloadConfig,
+    PressureFeedback,
+    PressureFeedbackConfig,
+)
 
 __all__ = [
     "PAPER_TABLE4",
@@ -53,9 +70,11 @@ __all__ = [
     "Outputs",
     "PhasedController",
     "PhasedPidConfig",
+    "PressureState",
     "StageController",
     "paper_gains",
     "stage_vector",
+    "table4_config",
 ]
 
 STAGES: tuple[str, ...] = ("FA", "DT", "BL", "FR")
@@ -78,7 +97,16 @@ _VALVE_MAX_MA = 40.0
 _VALVE_SLEW_MA_S = 40.0 / 0.030  # the spool's own limit: 0 → 100 % in 30 ms
 _DERIVATIVE_FILTER_S = 0.01
 
+# Shipped gains (SI): PI in every stage; the pressure feedback does the damping a D term cannot.
+_DEFAULT_GAINS: dict[str, tuple[float, float, float]] = {
+    "FA": (2500.0, 5.0e5, 0.0),
+    "DT": (2500.0, 2.0e5, 0.0),
+    "BL": (80.0, 3.5e4, 0.0),
+    "FR": (1600.0, 4.0e5, 0.0),
+}
+
 _isfinite = math.isfinite
+log = structlog.get_logger("fbpress.phased")
 
 
 def paper_gains(stage: str, full_scale: float) -> PidGains:
@@ -111,9 +139,9 @@ def stage_vector(stage: str | None) -> tuple[bool, bool, bool, bool]:
     return (stage == "FA", stage == "DT", stage == "BL", stage == "FR")
 
 
-def _pump_pid(stage: str) -> PidConfig:
+def _pump_pid(gains: PidGains) -> PidConfig:
     return PidConfig(
-        gains=paper_gains(stage, _PUMP_MAX_RPM),
+        gains=gains,
         derivative_filter_s=_DERIVATIVE_FILTER_S,
         output_min=-_PUMP_MAX_RPM,
         output_max=_PUMP_MAX_RPM,
@@ -121,9 +149,9 @@ def _pump_pid(stage: str) -> PidConfig:
     )
 
 
-def _valve_pid() -> PidConfig:
+def _valve_pid(gains: PidGains) -> PidConfig:
     return PidConfig(
-        gains=paper_gains("BL", _VALVE_MAX_MA),
+        gains=gains,
         derivative_filter_s=_DERIVATIVE_FILTER_S,
         output_min=0.0,
         output_max=_VALVE_MAX_MA,
@@ -131,8 +159,14 @@ def _valve_pid() -> PidConfig:
     )
 
 
+def _default_pid(stage: str) -> PidConfig:
+    kp, ki, kd = _DEFAULT_GAINS[stage]
+    g = PidGains(Kp=kp, Ki=ki, Kd=kd)
+    return _valve_pid(g) if stage == "BL" else _pump_pid(g)
+
+
 class ActuatorConfig(BaseModel):
-    """The two actuators' ranges and the feed-forward model of each."""
+    """The two actuators' ranges and the press data the feed-forward and the pressure terms use."""
 
     model_config = ConfigDict(extra="forbid")
 
@@ -156,17 +190,69 @@ class ActuatorConfig(BaseModel):
         _VALVE_MAX_MA, gt=0.0, allow_inf_nan=False, description="full-scale current of the servo valve YB1 [mA]"
     )
     valve_bias_mA: float = Field(
-        12.8,
+        0.55,
         ge=0.0,
         allow_inf_nan=False,
-        description="YB1 feed-forward current at zero target speed [mA] (≈ 10 mm/s blanking at 12.8 mA)",
+        description="YB1 feed-forward current at zero target speed [mA]: the intercept of the valve's no-load "
+        "current-vs-speed line (its 0.5 mA dead band)",
     )
     valve_ff_mA_per_m_s: float = Field(
-        0.0,
+        1225.0,
         ge=0.0,
         allow_inf_nan=False,
-        description="YB1 feed-forward gain on the target speed [mA per m/s]; 0 = bias only",
+        description="YB1 feed-forward gain on the target speed [mA per m/s]: slope of the no-load line measured on "
+        "the plant (10 mm/s at 12.8 mA, 31 mm/s at 40 mA, within 2 % from 2 to 31 mm/s)",
     )
+    slide_mass_kg: float = Field(
+        15000.0,
+        gt=0.0,
+        allow_inf_nan=False,
+        description="moving mass of slide and pistons [kg] (hold pressure m·g/A_f, acceleration pressure m·a/A_f)",
+    )
+    breakaway_force_N: float = Field(
+        20e3,
+        ge=0.0,
+        allow_inf_nan=False,
+        description="seal and guide friction the slide must overcome to move [N] (pre-load and FR reference)",
+    )
+    viscous_friction_N_s_per_m: float = Field(
+        50e3,
+        ge=0.0,
+        allow_inf_nan=False,
+        description="viscous friction of seals and guides c_v [N·s/m] (load model of the pressure feedback)",
+    )
+    prefill_drag_N_s2_per_m2: float = Field(
+        6.4e5,
+        ge=0.0,
+        allow_inf_nan=False,
+        description="drag of the open prefill valve on the main ram, k_pf·v·|v| [N·s²/m²] (A_m³/C_pf²: 0.3 bar of "
+        "suction at 150 mm/s on 0.48 m² = 14 kN); load model of the pressure feedback",
+    )
+    main_cylinder_area_m2: float = Field(
+        0.48, gt=0.0, allow_inf_nan=False, description="main ram area A_m [m²] (BL compression feed-forward)"
+    )
+    main_oil_volume_m3: float = Field(
+        0.059,
+        gt=0.0,
+        allow_inf_nan=False,
+        description="oil volume of the main cylinder and its lines at the blanking position [m³] (30 l dead volume "
+        "+ A_m × 60 mm)",
+    )
+    oil_bulk_modulus_Pa: float = Field(
+        1.2e9,
+        gt=0.0,
+        allow_inf_nan=False,
+        description="effective bulk modulus of the oil above ≈ 50 bar [Pa] (aerated oil in compliant cylinders: "
+        "1.17 GPa at 70 bar, 1.2 GPa at 150 bar); main and fast circuit",
+    )
+    fast_oil_volume_m3: float = Field(
+        0.011,
+        gt=0.0,
+        allow_inf_nan=False,
+        description="oil volume of the fast cylinders and their lines [m³] (10 l dead volume + A_f × ≈ 40 mm; "
+        "compression flow of the pressure feedback's load model)",
+    )
+    gravity_m_s2: float = Field(9.81, gt=0.0, allow_inf_nan=False, description="gravitational acceleration [m/s²]")
 
     @model_validator(mode="after")
     def _bias_in_range(self) -> ActuatorConfig:
@@ -174,29 +260,47 @@ class ActuatorConfig(BaseModel):
             raise ValueError(f"valve_bias_mA ({self.valve_bias_mA}) must not exceed valve_max_mA ({self.valve_max_mA})")
         return self
 
+    @property
+    def hold_up_Pa(self) -> float:  # noqa: N802 - unit suffix
+        """Fast pressure that starts the slide moving up: ``(m·g + F_breakaway)/A_f``."""
+        return (self.slide_mass_kg * self.gravity_m_s2 + self.breakaway_force_N) / self.fast_cylinder_area_m2
+
+    @property
+    def hold_down_Pa(self) -> float:  # noqa: N802 - unit suffix
+        """Fast pressure that carries the slide moving down: ``(m·g − F_breakaway)/A_f``."""
+        return (self.slide_mass_kg * self.gravity_m_s2 - self.breakaway_force_N) / self.fast_cylinder_area_m2
+
 
 class PhasedPidConfig(BaseModel):
-    """One PID per stage plus the actuator model.
+    """One PID per stage, the actuator model and the pressure terms.
 
-    Defaults: the paper's Table 4 gains scaled to SI (``paper_gains``: × 25 rpm
-    per paper unit for P1 in FA/DT/FR, × 0.4 mA for YB1 in BL), derivative
-    filter 10 ms, back-calculation anti-windup with Tt = sqrt(Kd/Ki), output
-    limits ±2500 rpm (P1) and 0..40 mA (YB1), slew limits 50 000 rpm/s (P1)
-    and 1333 mA/s (YB1: the spool opens 0 → 100 % in 30 ms).
+    Defaults: PI gains tuned on the plant (FA/DT/FR 5000 rpm/(m/s), 3·10⁵ rpm/m;
+    BL 500 mA/(m/s), 5·10⁴ mA/m; no derivative), derivative filter 10 ms,
+    back-calculation anti-windup with Tt = Ti, output limits ±2500 rpm (P1) and
+    0..40 mA (YB1), slew limits 50 000 rpm/s (P1) and 1333 mA/s (YB1: the spool
+    opens 0 → 100 % in 30 ms); pressure feedback, FA pre-load and BL compression
+    feed-forward on.  :func:`table4_config` gives the paper's Table 4 instead.
     """
 
     model_config = ConfigDict(extra="forbid")
 
-    FA: PidConfig = Field(default_factory=lambda: _pump_pid("FA"), description="fast approach: P1 speed [rpm]")
-    DT: PidConfig = Field(default_factory=lambda: _pump_pid("DT"), description="detection: P1 speed [rpm]")
-    BL: PidConfig = Field(default_factory=_valve_pid, description="blanking: YB1 current [mA]")
-    FR: PidConfig = Field(default_factory=lambda: _pump_pid("FR"), description="fast return: P1 speed [rpm]")
-    actuators: ActuatorConfig = Field(default_factory=ActuatorConfig, description="actuator ranges, feed-forward")
+    FA: PidConfig = Field(default_factory=lambda: _default_pid("FA"), description="fast approach: P1 speed [rpm]")
+    DT: PidConfig = Field(default_factory=lambda: _default_pid("DT"), description="detection: P1 speed [rpm]")
+    BL: PidConfig = Field(default_factory=lambda: _default_pid("BL"), description="blanking: YB1 current [mA]")
+    FR: PidConfig = Field(default_factory=lambda: _default_pid("FR"), description="fast return: P1 speed [rpm]")
+    actuators: ActuatorConfig = Field(default_factory=ActuatorConfig, description="actuator ranges, press data")
     handover: Literal["integral_zero", "bumpless"] = Field(
         "integral_zero",
         description="start of the new controller on an actuator change or a start from rest: 'integral_zero' = "
         "feed-forward + Kp·e with zero integral; 'bumpless' = exactly the feed-forward (the integral is preloaded "
         "with −Kp·e, which stays as an offset when Ki is small: Table 4's BL and FR)",
+    )
+    pressure_feedback: PressureFeedbackConfig = Field(
+        default_factory=PressureFeedbackConfig, description="FA/DT/FR: dynamic fast-pressure feedback on P1"
+    )
+    preload: PreloadConfig = Field(default_factory=PreloadConfig, description="FA from rest: pressure loop to lift-off")
+    compression_feedforward: CompressionFeedforwardConfig = Field(
+        default_factory=CompressionFeedforwardConfig, description="BL: YB1 flow for the main oil's compression"
     )
 
     @model_validator(mode="after")
@@ -217,6 +321,29 @@ class PhasedPidConfig(BaseModel):
         return self
 
 
+def table4_config() -> PhasedPidConfig:
+    """The paper's configuration: Table 4 gains in SI (``paper_gains``), valve bias 12.8 mA, no pressure terms.
+
+    The gains are those of the paper's Table 4 read as percent of actuator full
+    scale (× 25 rpm for P1, × 0.4 mA for YB1), with the same filter, limits and
+    slew as the defaults; the valve feed-forward is the constant 12.8 mA the
+    plant needs for ≈ 10 mm/s, and the pressure feedback, FA pre-load and
+    compression feed-forward are off (the profile's ``fa_start`` is the
+    caller's: use ``"entry"`` for the paper's set-point).  On the lockstep plant
+    this configuration limit-cycles in FA, DT and FR (docs/controllers.md).
+    """
+    return PhasedPidConfig(
+        FA=_pump_pid(paper_gains("FA", _PUMP_MAX_RPM)),
+        DT=_pump_pid(paper_gains("DT", _PUMP_MAX_RPM)),
+        BL=_valve_pid(paper_gains("BL", _VALVE_MAX_MA)),
+        FR=_pump_pid(paper_gains("FR", _PUMP_MAX_RPM)),
+        actuators=ActuatorConfig(valve_bias_mA=12.8, valve_ff_mA_per_m_s=0.0),
+        pressure_feedback=PressureFeedbackConfig(enabled=False),
+        preload=PreloadConfig(enabled=False),
+        compression_feedforward=CompressionFeedforwardConfig(enabled=False),
+    )
+
+
 @runtime_checkable
 class StageController(Protocol):
     """What a per-stage controller offers (:class:`runtime.pid.Pid` is one; so is the fuzzy-adaptive PID)."""
@@ -230,6 +357,13 @@ class StageController(Protocol):
         ...
 
 
+class PressureState(Protocol):
+    """The state interface the pressure terms read (``runtime.hardware.PressState`` is one), in Pa."""
+
+    fast_pressure_Pa: float
+    main_pressure_Pa: float
+
+
 @dataclass(slots=True)
 class Outputs:
     """Actuator commands of one cycle (reused every cycle: copy it to keep it)."""
@@ -239,14 +373,18 @@ class Outputs:
 
 
 class PhasedController:
-    """Phased PID: per-stage controllers, feed-forward and bumpless hand-over.
+    """Phased PID: per-stage controllers, feed-forward, pressure terms and bumpless hand-over.
 
     Parameters
     ----------
     config : PhasedPidConfig
-        The four stage PIDs and the actuator model.
+        The four stage PIDs, the actuator model and the pressure terms.
     bl_controller : StageController, optional
         Replaces the BL PID (the fuzzy-adaptive PID is dropped in here).
+    state : PressureState, optional
+        Where the measured pressures are read each cycle (the loop passes the
+        hardware layer's ``PressState``).  None: the pressure terms are
+        inactive (the plain phased PID).
 
     Attributes
     ----------
@@ -255,25 +393,45 @@ class PhasedController:
     outputs : Outputs
         The last commands (the object :meth:`update` returns).
     feedforward : float
-        The feed-forward of the last cycle, in the active actuator's unit.
+        The model feed-forward of the last cycle, in the active actuator's unit
+        (BL: including the compression term).
+    pressure_rpm : float
+        The pressure feedback's term of the last cycle (rpm; 0 in BL).
+    preloading : bool
+        True while FA pre-loads the fast cylinders (its target still 0).
+    pressure_terms_active : bool
+        Whether a state interface was given (the pressure terms can act).
     """
 
     __slots__ = (
         "_a_f",
         "_bumpless",
+        "_comp",
         "_dirty",
+        "_fb",
         "_leak",
+        "_pre_gain",
+        "_pre_on",
+        "_pre_p",
         "_rpm_per_m3_s",
         "_stage",
+        "_state",
         "_valve_bias",
         "_valve_gain",
         "config",
         "controllers",
         "feedforward",
         "outputs",
+        "preloading",
+        "pressure_rpm",
     )
 
-    def __init__(self, config: PhasedPidConfig, bl_controller: StageController | None = None) -> None:
+    def __init__(
+        self,
+        config: PhasedPidConfig,
+        bl_controller: StageController | None = None,
+        state: PressureState | None = None,
+    ) -> None:
         self.config = config
         self.controllers: dict[str, StageController] = {
             "FA": Pid(config.FA),
@@ -288,9 +446,39 @@ class PhasedController:
         self._valve_bias = a.valve_bias_mA
         self._valve_gain = a.valve_ff_mA_per_m_s
         self._bumpless = config.handover == "bumpless"
+        self._state = state
+        on = state is not None
+        self._fb = (
+            PressureFeedback(
+                config.pressure_feedback,
+                a.slide_mass_kg,
+                a.fast_cylinder_area_m2,
+                a.viscous_friction_N_s_per_m,
+                a.prefill_drag_N_s2_per_m2,
+                a.fast_oil_volume_m3 / a.oil_bulk_modulus_Pa * self._rpm_per_m3_s,
+            )
+            if (on and config.pressure_feedback.enabled)
+            else None
+        )
+        self._comp = (
+            CompressionFeedforward(
+                config.compression_feedforward, a.main_oil_volume_m3, a.oil_bulk_modulus_Pa, a.main_cylinder_area_m2
+            )
+            if (on and config.compression_feedforward.enabled)
+            else None
+        )
+        self._pre_on = on and config.preload.enabled
+        self._pre_p = a.hold_up_Pa + config.preload.margin_Pa
+        self._pre_gain = config.preload.gain_rpm_per_Pa
+        if not on and (
+            config.pressure_feedback.enabled or config.preload.enabled or config.compression_feedforward.enabled
+        ):
+            log.info("pressure_terms_inactive", reason="no state interface given")
         self._stage: str | None = None
         self.outputs = Outputs()
         self.feedforward = 0.0
+        self.pressure_rpm = 0.0
+        self.preloading = False
         self._dirty = True
         self.safe()
 
@@ -299,11 +487,22 @@ class PhasedController:
         """The stage of the last cycle (None = at rest)."""
         return self._stage
 
+    @property
+    def pressure_terms_active(self) -> bool:
+        """Whether the pressure terms can act (a state interface was given)."""
+        return self._state is not None
+
     def feedforward_for(self, stage: str, target_m_s: float) -> float:
-        """Feed-forward command of ``stage`` for a target speed (rpm for FA/DT/FR, mA for BL)."""
+        """Model feed-forward of ``stage`` for a target speed (rpm for FA/DT/FR, mA for BL), pressure terms aside."""
         if stage == "BL":
             return self._valve_bias + self._valve_gain * target_m_s
         return self._rpm_per_m3_s * (self._a_f * target_m_s + self._leak)
+
+    def _pressure(self, name: str) -> float:
+        p = getattr(self._state, name)
+        if not _isfinite(p):
+            raise ValueError(f"PhasedController.update: state.{name} must be finite, got {p!r}")
+        return p
 
     def update(self, stage: str | None, target_m_s: float, speed_m_s: float, dt: float) -> Outputs:
         """One control cycle.
@@ -327,8 +526,9 @@ class PhasedController:
         Raises
         ------
         ValueError
-            Unknown stage, ``dt <= 0`` or a non-finite input; nothing is
-            changed (the loop then faults and calls :meth:`safe`).
+            Unknown stage, ``dt <= 0``, a non-finite input or a non-finite
+            pressure in the state interface; nothing is changed (the loop then
+            faults and calls :meth:`safe`).
         """
         if stage is None:
             return self.safe()
@@ -341,32 +541,89 @@ class PhasedController:
             raise ValueError(
                 f"PhasedController.update: target_m_s and speed_m_s must be finite, got {target_m_s!r}, {speed_m_s!r}"
             )
-        out = self.outputs
         pump = stage != "BL"
+        p_f = p_m = 0.0
+        if self._state is not None:
+            # read (and check) before anything changes
+            if pump:
+                p_f = self._pressure("fast_pressure_Pa")
+            else:
+                p_m = self._pressure("main_pressure_Pa")
+        out = self.outputs
         ff = self.feedforward_for(stage, target_m_s)
         prev = self._stage
+        entering = stage != prev
+        same_actuator = entering and prev is not None and (prev != "BL") == pump
         self._dirty = True  # from here on a controller may have changed
-        if stage != prev:
-            if prev is not None and (prev != "BL") == pump:
-                # same actuator: continue from its last command
-                ctl.reset((out.pump_rpm if pump else out.valve_mA) - ff, target_m_s, speed_m_s)
-            elif self._bumpless:
-                # actuator change (or start): exactly the feed-forward
-                ctl.reset(0.0, target_m_s, speed_m_s)
-            else:
-                # actuator change (or start): feed-forward + Kp·e, zero integral (reset at e = 0)
-                ctl.reset(0.0, speed_m_s, speed_m_s)
-        u = ctl.update(target_m_s, speed_m_s, dt, ff)
-        # committed only once the controller has produced a value
-        self._stage = stage
-        self.feedforward = ff
         if pump:
+            u = self._pump_cycle(stage, ctl, target_m_s, speed_m_s, dt, ff, p_f, entering, same_actuator)
             out.pump_rpm = u
             out.valve_mA = 0.0
         else:
+            if entering:
+                self._hand_over(ctl, target_m_s, speed_m_s)
+                if self._comp is not None:
+                    self._comp.reset(p_m)
+            if self._comp is not None:
+                ff += self._valve_gain * self._comp.update(p_m, dt)
+            u = ctl.update(target_m_s, speed_m_s, dt, ff)
+            self.pressure_rpm = 0.0
             out.valve_mA = u
             out.pump_rpm = 0.0
+        # committed only once the controller has produced a value
+        self._stage = stage
+        self.feedforward = ff
         return out
+
+    def _hand_over(self, ctl: StageController, target: float, speed: float) -> None:
+        """Start ``ctl`` after an actuator change or from rest (nothing carried over)."""
+        if self._bumpless:
+            ctl.reset(0.0, target, speed)  # exactly the feed-forward
+        else:
+            ctl.reset(0.0, speed, speed)  # feed-forward + Kp·e, zero integral (reset at e = 0)
+
+    def _pump_cycle(self, stage, ctl, target, speed, dt, ff, p_f, entering, same_actuator) -> float:
+        fb = self._fb
+        u_last = self.outputs.pump_rpm
+        if entering:
+            if same_actuator:
+                # continue from the last pump command; the pressure feedback keeps its state
+                self.preloading = False
+            else:
+                self.preloading = self._pre_on and stage == "FA"
+                if fb is not None:
+                    a = self.config.actuators
+                    if stage == "FR" and self.config.pressure_feedback.fr_prime == "hold":
+                        ref = a.hold_down_Pa
+                    elif stage == "FA" and not self.preloading:
+                        ref = a.hold_up_Pa
+                    else:
+                        ref = p_f
+                    fb.prime(ref, target)
+        if self.preloading:
+            if target <= 0.0:
+                # FA waits for lift-off: pressure loop up to the pre-load pressure, speed PID idle
+                cfg = self.config.FA
+                n = self._pre_gain * (self._pre_p - p_f)
+                step = (cfg.slew_per_s if cfg.slew_per_s is not None else math.inf) * dt
+                n = min(max(n, u_last - step, 0.0), u_last + step, cfg.output_max)
+                self.pressure_rpm = 0.0
+                return n
+            # the ramp has started: hand the pump over to the speed loop without a bump
+            self.preloading = False
+            if fb is not None:
+                fb.prime(p_f, target)
+            pr = fb.update(p_f, target, dt) if fb is not None else 0.0
+            ctl.reset(u_last - ff - pr, target, speed)
+        else:
+            pr = fb.update(p_f, target, dt) if fb is not None else 0.0
+            if entering:
+                if same_actuator:
+                    ctl.reset(u_last - ff - pr, target, speed)
+                else:
+                    self._hand_over(ctl, target, speed)
+        self.pressure_rpm = pr
+        return ctl.update(target, speed, dt, ff + pr)
 
     def safe(self) -> Outputs:
         """Both actuators at rest (0 rpm, 0 mA), every controller reset, stage None.
@@ -377,9 +634,15 @@ class PhasedController:
         if self._dirty:
             for ctl in self.controllers.values():
                 ctl.reset(0.0, 0.0, 0.0)
+            if self._fb is not None:
+                self._fb.prime(0.0, 0.0)
+            if self._comp is not None:
+                self._comp.reset(0.0)
             self._dirty = False
         self._stage = None
         self.feedforward = 0.0
+        self.pressure_rpm = 0.0
+        self.preloading = False
         self.outputs.pump_rpm = 0.0
         self.outputs.valve_mA = 0.0
         return self.outputs

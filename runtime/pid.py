@@ -294,7 +294,9 @@ class Pid:
         ------
         ValueError
             If ``dt <= 0`` or any input (or gain) is not finite, or a gain is
-            negative.  The state is unchanged; nothing NaN is ever returned.
+            negative, or finite inputs overflow the arithmetic (e.g. an error
+            of ±1e308 times a gain).  The state is unchanged; nothing NaN is
+            ever returned.
         """
         if not (dt > 0.0 and dt < _INF):
             raise ValueError(f"Pid.update: dt must be finite and > 0, got {dt!r}")
@@ -320,6 +322,12 @@ class Pid:
         p = kp * e
         dterm = -kd * d
         v = p + i + dterm + feedforward
+        rate = ki * e
+        if not (_isfinite(v) and _isfinite(rate) and _isfinite(d)):
+            # finite inputs can still overflow (0·inf, inf − inf): refuse rather than return or store NaN
+            raise ValueError(
+                f"Pid.update: the output overflowed (error {e!r}, derivative {d!r}, integral {i!r}); state unchanged"
+            )
 
         u = v
         step = self._slew * dt
@@ -334,7 +342,6 @@ class Pid:
             u = self._min
         saturated = u != v
 
-        rate = ki * e
         if saturated:
             if self._anti_windup_bc:
                 self._track = u - v

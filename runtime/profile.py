@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -66,6 +67,42 @@ class ProfileConfig(BaseModel):
         description="landing speed (down) at and below bdc_m, kept until the slide rests on BDC",
     )
     bdc_m: float = Field(0.0, ge=0, le=0.01, description="where FR's and SLUG_RETURN's deceleration ends")
+    decel_taper_start_m: float = Field(
+        0.003,
+        ge=0,
+        le=0.01,
+        description="FA/FR/SLUG_RETURN: over this first distance of a deceleration the deceleration grows "
+        "linearly (with the distance) from 0 to its constant value, so it does not step in; 0 = a step",
+    )
+    decel_taper_end_m: float = Field(
+        0.0015,
+        ge=0,
+        le=0.01,
+        description="FA/FR/SLUG_RETURN: over this last distance of a deceleration the deceleration falls "
+        "linearly to 0 at the end, so the following stage is entered without an acceleration step; 0 = a step",
+    )
+    ramp_jerk_m_s3: float | None = Field(
+        100.0,
+        gt=0,
+        le=1000,
+        description="jerk limit of every time ramp (S-curve: the acceleration itself ramps at this rate, which "
+        "lengthens a ramp by accel/jerk); None = linear ramps (acceleration steps)",
+    )
+    fa_start: Literal["entry", "liftoff"] = Field(
+        "liftoff",
+        description="when FA's ramp starts: 'entry' = at FA entry; 'liftoff' = when the slide has left the BDC stop "
+        "(estimated speed ≥ liftoff_speed_m_s), so the time the pump takes to pressurise the fast cylinders is "
+        "not charged to the ramp (RampClock)",
+    )
+    liftoff_speed_m_s: float = Field(
+        0.003,
+        gt=0,
+        le=0.05,
+        description="FA lift-off: estimated upward speed at or above this (≈ 5σ of the estimate's noise at rest)",
+    )
+    liftoff_timeout_s: float = Field(
+        0.5, gt=0, le=5, description="FA's ramp starts after this time in FA even without a lift-off seen"
+    )
 
     @model_validator(mode="after")
     def _consistent(self) -> ProfileConfig:
@@ -88,6 +125,12 @@ class ProfileConfig(BaseModel):
         for name in ("fr_decel_m", "slug_return_decel_m"):
             if not self.bdc_m + getattr(self, name) < self.fa_end_m:
                 raise ValueError(f"bdc_m + {name} must lie below fa_end_m ({self.fa_end_m})")
+        for name in ("fa_decel_m", "fr_decel_m", "slug_return_decel_m"):
+            if not self.decel_taper_start_m + self.decel_taper_end_m < getattr(self, name):
+                raise ValueError(
+                    f"decel_taper_start_m + decel_taper_end_m ({self.decel_taper_start_m + self.decel_taper_end_m}) "
+                    f"must be shorter than {name} ({getattr(self, name)})"
+                )
         return self
 
 
@@ -120,9 +163,60 @@ class _Seg:
     end: float  # position where the decel ends
     end_speed: float  # magnitude at the end
     decel_rate: float  # constant deceleration of the envelope (magnitude)
+    taper_start: float = 0.0  # distances over which the deceleration ramps in / out
+    taper_end: float = 0.0
+    w_mid: float = 0.0  # v²/2 where the start taper begins (distance decel - taper_start to go)
 
 
 _STILL = _Seg(0.0, 1.0, 0.0, math.nan, math.nan, 0.0, 0.0)
+
+
+def _ramp(t: float, span: float, accel: float, jerk: float) -> float:
+    """How far a ramp of ``span`` (≥ 0) has come after ``t``: acceleration ≤ ``accel``, jerk ≤ ``jerk``.
+
+    The jerk-limited ramp is the symmetric S-curve: jerk ``+j`` until the
+    acceleration reaches ``a_pk = min(accel, sqrt(span·j))``, constant ``a_pk``,
+    jerk ``−j`` to zero acceleration at the end; ``jerk = inf`` is the linear ramp.
+    """
+    if t <= 0.0:
+        return 0.0
+    if jerk == math.inf:
+        d = accel * t
+        return d if d < span else span
+    a_pk = min(accel, math.sqrt(span * jerk))
+    if a_pk <= 0.0:
+        return span
+    tj = a_pk / jerk
+    total = span / a_pk + tj
+    if t >= total:
+        return span
+    if t < tj:
+        return 0.5 * jerk * t * t
+    if t < total - tj:
+        return 0.5 * a_pk * tj + a_pk * (t - tj)
+    r = total - t
+    return span - 0.5 * jerk * r * r
+
+
+def _envelope(g: _Seg, d: float) -> float:
+    """Speed allowed ``d`` before the deceleration's end (deceleration constant between its tapers).
+
+    With ``w = v²/2`` and the deceleration ``a(d)`` as a function of the distance
+    still to go, ``dw/dd = a(d)``: ``a`` rises linearly over the last
+    ``taper_end`` (from 0 at the end), is ``decel_rate`` in the middle, and
+    falls linearly to 0 over the first ``taper_start`` of the deceleration.
+    """
+    if d <= 0.0:
+        return g.end_speed
+    a, te = g.decel_rate, g.taper_end
+    w_end = 0.5 * g.end_speed * g.end_speed
+    if d < te:
+        return math.sqrt(2.0 * (w_end + 0.5 * a * d * d / te))
+    d_mid = abs(g.end - g.decel_start) - g.taper_start  # where the start taper begins, in distance to go
+    if d <= d_mid or g.taper_start == 0.0:
+        return math.sqrt(2.0 * (w_end + a * (0.5 * te + d - te)))
+    u = min(d - d_mid, g.taper_start)
+    return math.sqrt(2.0 * (g.w_mid + a * (u - 0.5 * u * u / g.taper_start)))
 
 
 class SpeedProfile:
@@ -146,13 +240,18 @@ class SpeedProfile:
         c = config
         self.cfg = c
 
+        ts, te = c.decel_taper_start_m, c.decel_taper_end_m
+
         def seg(plateau: float, accel: float, entry: float, decel: float, end: float, end_speed: float) -> _Seg:
             if decel <= 0:
                 return _Seg(plateau, accel, entry, math.nan, math.nan, abs(plateau), 0.0)
             start = end - decel if plateau > 0 else end + decel
-            rate = (plateau * plateau - end_speed * end_speed) / (2.0 * decel)
-            return _Seg(plateau, accel, entry, start, end, abs(end_speed), rate)
+            # constant part of the deceleration, so that the tapered envelope spans exactly `decel`
+            rate = (plateau * plateau - end_speed * end_speed) / (2.0 * decel - ts - te)
+            w_mid = 0.5 * end_speed * end_speed + rate * (0.5 * te + (decel - ts - te))
+            return _Seg(plateau, accel, entry, start, end, abs(end_speed), rate, ts, te, w_mid)
 
+        self._jerk = c.ramp_jerk_m_s3 if c.ramp_jerk_m_s3 is not None else math.inf
         self._segs: dict[Stage, _Seg] = {s: _STILL for s in Stage}
         self._segs[Stage.FA] = seg(c.fa_speed_m_s, c.fa_accel_m_s2, 0.0, c.fa_decel_m, c.fa_end_m, c.dt_speed_m_s)
         self._segs[Stage.DT] = seg(c.dt_speed_m_s, c.dt_accel_m_s2, c.dt_speed_m_s, 0.0, 0.0, 0.0)
@@ -220,13 +319,73 @@ class SpeedProfile:
         if p == 0.0:
             return 0.0  # IDLE, HALT, FAULT: no motion, whatever the caller's entry speed
         v0 = g.entry if entry_speed_m_s is None else entry_speed_m_s
-        dv = g.accel * (time_in_stage_s if time_in_stage_s > 0.0 else 0.0)
-        # move v0 toward the plateau by at most dv
-        v = min(v0 + dv, p) if v0 < p else max(v0 - dv, p)
+        v = v0 + math.copysign(_ramp(time_in_stage_s, abs(p - v0), g.accel, self._jerk), p - v0)
         if g.decel_rate == 0.0 or v * p <= 0.0:
             return v  # no envelope, or the ramp is still reversing through zero
         d = position_m - g.end if p < 0 else g.end - position_m  # distance still to go to the decel end
-        env = math.sqrt(g.end_speed * g.end_speed + 2.0 * g.decel_rate * d) if d > 0.0 else g.end_speed
+        env = _envelope(g, d)
         if abs(v) <= env:
             return v
         return env if p > 0 else -env
+
+
+class RampClock:
+    """The time the profile's ramp has been running, which for FA may start at lift-off.
+
+    :meth:`SpeedProfile.target` is a pure function of the time in stage.  With
+    ``fa_start = "liftoff"`` FA's ramp does not start at FA entry but when the
+    slide has left the BDC stop — when the estimated speed first reaches
+    ``liftoff_speed_m_s`` upwards, or after ``liftoff_timeout_s`` at the latest.
+    Until then the FA target is 0 and the phased controller pre-loads the fast
+    cylinders (:class:`runtime.pressure_terms.PreloadConfig`); the time that
+    takes (≈ 0.1 s from 0 bar) is not charged to the ramp, so the target does
+    not run away from a slide that cannot move yet.  Every other stage (and FA
+    with ``fa_start = "entry"``) gets its time in stage unchanged.
+
+    Parameters
+    ----------
+    config : ProfileConfig
+        ``fa_start``, ``liftoff_speed_m_s``, ``liftoff_timeout_s``.
+
+    Attributes
+    ----------
+    held_s : float
+        How long the current stage's ramp was held back (0 outside FA).
+    """
+
+    __slots__ = ("_on_liftoff", "_stage", "_t_prev", "_timeout", "_v_lift", "held_s", "lifted")
+
+    def __init__(self, config: ProfileConfig) -> None:
+        self._on_liftoff = config.fa_start == "liftoff"
+        self._v_lift = config.liftoff_speed_m_s
+        self._timeout = config.liftoff_timeout_s
+        self._stage: Stage | None = None
+        self._t_prev = 0.0
+        self.held_s = 0.0
+        self.lifted = True
+
+    def ramp_time(self, stage: Stage, time_in_stage_s: float, speed_m_s: float) -> float:
+        """Ramp time for this cycle [s] (call once per cycle, in motion stages).
+
+        Parameters
+        ----------
+        stage : Stage
+            Current stage.
+        time_in_stage_s : float
+            Time since the stage was entered (a smaller value than last cycle's
+            means the stage was entered again).
+        speed_m_s : float
+            Estimated slide speed (+ up).
+        """
+        if stage is not self._stage or time_in_stage_s < self._t_prev:
+            self._stage = stage
+            self.held_s = 0.0
+            self.lifted = not (self._on_liftoff and stage is Stage.FA)
+        self._t_prev = time_in_stage_s
+        if not self.lifted:
+            if speed_m_s >= self._v_lift or time_in_stage_s >= self._timeout:
+                self.lifted = True
+            else:
+                self.held_s = time_in_stage_s
+                return 0.0
+        return time_in_stage_s - self.held_s

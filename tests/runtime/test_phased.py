@@ -15,6 +15,7 @@ from runtime.phased import (
     StageController,
     paper_gains,
     stage_vector,
+    table4_config,
 )
 from runtime.pid import Pid, PidConfig
 
@@ -37,8 +38,15 @@ def test_pump_feedforward_is_the_flow_of_the_target_speed():
 
 
 def test_valve_feedforward_is_bias_plus_gain():
-    ctl = PhasedController(PhasedPidConfig(actuators=ActuatorConfig(valve_ff_mA_per_m_s=300.0)))
+    # (the default bias is no longer 12.8 mA: the bias is given here explicitly)
+    ctl = PhasedController(PhasedPidConfig(actuators=ActuatorConfig(valve_bias_mA=12.8, valve_ff_mA_per_m_s=300.0)))
     assert ctl.feedforward_for("BL", 0.01) == pytest.approx(12.8 + 3.0)
+
+
+def test_default_valve_feedforward_is_the_measured_no_load_line():
+    ctl = PhasedController(PhasedPidConfig())
+    assert ctl.feedforward_for("BL", 0.0) == pytest.approx(0.55)  # the 0.5 mA dead band
+    assert ctl.feedforward_for("BL", 0.010) == pytest.approx(12.8)  # ≈ 10 mm/s at 12.8 mA
 
 
 def test_start_from_rest_begins_at_feedforward_plus_p():
@@ -177,14 +185,17 @@ def test_bl_controller_drop_in():
     assert [c[0] for c in bl.calls] == ["reset", "update", "update"]
 
 
-def test_default_gains_are_table4_scaled_to_actuator_full_scale():
-    cfg = PhasedPidConfig()
+def test_table4_preset_is_table4_scaled_to_actuator_full_scale():
+    # (the shipped defaults are no longer Table 4: the paper's gains are the table4_config() preset)
+    cfg = table4_config()
     for stage, scale in (("FA", 25.0), ("DT", 25.0), ("FR", 25.0), ("BL", 0.4)):
         g = getattr(cfg, stage).gains
         kp, ki, kd = PAPER_TABLE4[stage]
         assert (g.Kp, g.Ki, g.Kd) == pytest.approx((kp * scale, ki * scale, kd * scale))
     assert cfg.FA.gains.Kp == pytest.approx(13_897.5)
     assert paper_gains("BL", 40.0) == cfg.BL.gains
+    assert not (cfg.pressure_feedback.enabled or cfg.preload.enabled or cfg.compression_feedforward.enabled)
+    assert cfg.actuators.valve_bias_mA == 12.8 and cfg.actuators.valve_ff_mA_per_m_s == 0.0
 
 
 def test_config_rejects_limits_beyond_the_actuators():

@@ -13,7 +13,9 @@ from pydantic import ValidationError
 from runtime.profile import ProfileConfig, SpeedProfile, check_against_stages
 from runtime.stages import Stage, StageConfig
 
-CFG = ProfileConfig()
+# The linear-ramp, untapered profile (the shipped default adds S-curve ramps and tapered
+# decelerations, tested in test_profile_ramps.py): the premises below are those of linear ramps.
+CFG = ProfileConfig(ramp_jerk_m_s3=None, decel_taper_start_m=0.0, decel_taper_end_m=0.0)
 P = SpeedProfile(CFG)
 
 
