@@ -53,9 +53,12 @@ def plot_fig17(traces: dict[str, dict[str, np.ndarray]], path: Path, title: str 
     fig, (ax_v, ax_x) = plt.subplots(2, 1, figsize=(10, 7.5), sharex=True)
     ref = traces.get("pid") or next(iter(traces.values()))
     for name, tr in traces.items():
-        c = _COLORS.get(name)
-        ax_v.plot(tr["t_s"], tr["speed_true_m_s"] * 1e3, lw=1.0, color=c, label=_LABELS.get(name, name))
-        ax_x.plot(tr["t_s"], tr["true_position_m"] * 1e3, lw=1.0, color=c, label=_LABELS.get(name, name))
+        # The fuzzy run is the PID outside BL: dashed and thinner, so the PID stays visible under it.
+        style = {"color": _COLORS.get(name), "label": _LABELS.get(name, name), "lw": 1.5}
+        if name == "fuzzy":
+            style.update(lw=0.9, ls="--")
+        ax_v.plot(tr["t_s"], tr["speed_true_m_s"] * 1e3, **style)
+        ax_x.plot(tr["t_s"], tr["true_position_m"] * 1e3, **style)
     ax_v.plot(ref["t_s"], ref["target_m_s"] * 1e3, "k--", lw=0.8, label="target (profile)")
     _stage_marks(ax_v, ref)
     _stage_marks(ax_x, ref)
@@ -107,10 +110,12 @@ def plot_fig20(
         t = tr["t_s"]
         a = int(np.searchsorted(t, tc - 0.05))
         c = int(np.searchsorted(t, tc))
-        color, label = _COLORS.get(name), _LABELS.get(name, name)
-        ax_a.plot(t[a:end] - tc, tr["speed_true_m_s"][a:end] * 1e3, lw=1.0, color=color, label=label)
+        style = {"color": _COLORS.get(name), "label": _LABELS.get(name, name), "lw": 1.3}
+        if name == "fuzzy":
+            style.update(lw=0.9, ls="--")
+        ax_a.plot(t[a:end] - tc, tr["speed_true_m_s"][a:end] * 1e3, **style)
         err = (tr["speed_true_m_s"][c:end] - target_m_s) / target_m_s * 100.0
-        ax_b.plot(t[c:end] - tc, err, lw=1.0, color=color, label=label)
+        ax_b.plot(t[c:end] - tc, err, **style)
     lo, hi = ax_b.get_ylim()
     clipped = lo < -_ERR_CLIP_PCT or hi > _ERR_CLIP_PCT
     if clipped:

@@ -46,11 +46,15 @@ CONTROLLERS: tuple[str, ...] = ("open-loop", "pid", "fuzzy")
 """Controllers the bench knows, in report order."""
 
 DESCRIPTIONS = {
-    "open-loop": "the paper's open loop: the same runtime with every PID gain zero, i.e. feed-forward only "
-    "(pump rpm from the target speed in FA/DT/FR, YB1 at its bias current in BL)",
+    "open-loop": "the paper's open loop: the same runtime with every PID gain zero and the pressure terms off, "
+    "i.e. feed-forward only (pump rpm from the target speed in FA/DT/FR, YB1 current from the target speed in BL: "
+    "the valve line, 12.8 mA at the 10 mm/s plateau)",
     "pid": "phased PID (K_s = [FA, DT, BL, FR]) with the configured gains",
     "fuzzy": "phased PID in FA/DT/FR, fuzzy-adaptive PID in BL",
 }
+
+_PRESSURE_TERMS = ("pressure_feedback", "preload", "compression_feedforward")
+"""``[control]`` sections that act on measured pressures (off in open loop)."""
 
 STROKE_CAP_S = 20.0
 """Run time allowed per requested stroke (the stage time limits fault a stroke well before)."""
@@ -69,8 +73,11 @@ class ControllerUnavailableError(RuntimeError):
 def controller_config(base: PressConfig, controller: str) -> PressConfig:
     """The runtime config that makes ``controller`` out of ``base``.
 
-    ``open-loop`` is ``base`` with every stage's Kp, Ki, Kd set to zero (what
-    is left is the phased controller's feed-forward) and the PID in BL;
+    ``open-loop`` is ``base`` with every stage's Kp, Ki, Kd set to zero and
+    the terms that act on measured pressures switched off (the fast-pressure
+    feedback, the FA pressure pre-load — so FA's ramp starts at FA entry — and
+    the BL compression feed-forward): what is left is the feed-forward from the
+    target speed, pump rpm in FA/DT/FR and the YB1 valve line in BL.
     ``pid`` is ``base`` with the PID in BL; ``fuzzy`` is ``base`` with the
     fuzzy-adaptive PID in BL.  Telemetry traces are switched off: the bench
     writes its own.
@@ -84,25 +91,25 @@ def controller_config(base: PressConfig, controller: str) -> PressConfig:
     """
     if controller not in CONTROLLERS:
         raise ValueError(f"controller: {controller!r} is not one of {', '.join(CONTROLLERS)}")
-    update: dict[str, Any] = {
-        "telemetry": base.telemetry.model_copy(update={"write_traces": False}),
-        "bl_controller": "fuzzy" if controller == "fuzzy" else "pid",
-    }
-    if controller == "open-loop":
-        c = base.control
-        zero = {
-            s: getattr(c, s).model_copy(
-                update={"gains": getattr(c, s).gains.model_copy(update={"Kp": 0.0, "Ki": 0.0, "Kd": 0.0})}
-            )
-            for s in ("FA", "DT", "BL", "FR")
-        }
-        update["control"] = c.model_copy(update=zero)
     if controller == "fuzzy":
         try:
             from runtime.fuzzy_pid import FuzzyPid  # noqa: F401
         except ImportError as exc:
             raise ControllerUnavailableError(f"the fuzzy-adaptive PID is not available in this build ({exc})") from None
-    return base.model_copy(update=update)
+    d = base.model_dump()
+    d["telemetry"]["write_traces"] = False
+    d["bl_controller"] = "fuzzy" if controller == "fuzzy" else "pid"
+    if controller == "open-loop":
+        ctl = d["control"]
+        for stage in ("FA", "DT", "BL", "FR"):
+            ctl[stage]["gains"] = {"Kp": 0.0, "Ki": 0.0, "Kd": 0.0}
+        # Terms that act on measured pressures are feedback, not feed-forward: off in open loop.
+        for section in _PRESSURE_TERMS:
+            if section in ctl:
+                ctl[section]["enabled"] = False
+        if "fa_start" in d["profile"]:
+            d["profile"]["fa_start"] = "entry"  # without the pressure pre-load nothing lifts the slide off BDC
+    return PressConfig.model_validate(d)
 
 
 def _with_ring(cfg: PressConfig, cycles: int) -> PressConfig:
