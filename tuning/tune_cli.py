@@ -101,7 +101,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         print("fbpress tune: invalid config:\n" + "\n".join(f"  {e}" for e in exc.errors), file=sys.stderr)
         return 2
     try:
-        plant_config = load_plant_config(args.plant)
+        plant_config = load_plant_config(args.plant, args.part)
     except (OSError, ValueError) as exc:  # PlantConfigError names file and key
         print(f"fbpress tune: invalid plant config:\n  {exc}", file=sys.stderr)
         return 2
@@ -132,6 +132,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     report["out"] = str(out)
     report["config"] = args.config
     report["plant"] = args.plant
+    report["parts"] = list(args.part)
     if args.json:
         print(json.dumps(report, indent=1, allow_nan=False))
         print(_summary(report, out), file=sys.stderr)
@@ -155,6 +156,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the GA and of the sensor noise (default 0)")
     p.add_argument("--config", metavar="IN.toml", help="runtime config to start from (default: built-in defaults)")
     p.add_argument("--plant", metavar="FILE", help="plant TOML (default: built-in, = config/plant.toml)")
+    p.add_argument(
+        "--part",
+        metavar="FILE",
+        action="append",
+        default=[],
+        help="part/tooling variant merged over the plant (config/parts/*.toml); repeatable",
+    )
     p.add_argument("--out", metavar="OUT.toml", required=True, help="where to write the tuned config")
     p.add_argument("--json", action="store_true", help="print the JSON report on stdout (summary on stderr)")
     p.add_argument(

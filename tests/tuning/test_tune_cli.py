@@ -61,6 +61,21 @@ def test_no_config_starts_from_the_defaults(tmp_path, capsys):
     assert main(["check-config", str(out)]) == 0
 
 
+def test_a_part_variant_is_merged_over_the_plant_and_a_bad_one_is_named(tmp_path, capsys):
+    from pathlib import Path
+
+    part = Path(__file__).resolve().parents[2] / "config" / "parts" / "2mm-rm400.toml"
+    out = tmp_path / "out.toml"
+    assert main(["tune", "--stage", "DT", "--part", str(part), "--out", str(out), "--json", *_TINY]) == 0
+    assert json.loads(capsys.readouterr().out)["parts"] == [str(part)]
+    bad = tmp_path / "bad-part.toml"
+    bad.write_text("[part]\nthickness_mm = 2.0\n", encoding="utf-8")
+    assert main(["tune", "--part", str(bad), "--out", str(tmp_path / "o2.toml"), *_TINY]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and "part.thickness_mm" in err
+    assert not (tmp_path / "o2.toml").exists()
+
+
 def test_bad_bounds_are_reported_with_file_and_key_and_nothing_is_written(tmp_path, capsys):
     src, out = tmp_path / "in.toml", tmp_path / "out.toml"
     src.write_text("[tuning.BL]\nKp = [100.0, 10.0]\n", encoding="utf-8")
@@ -80,3 +95,23 @@ def test_bad_budget_or_stage_is_an_argument_error(tmp_path, args):
     with pytest.raises(SystemExit) as ei:
         main(["tune", "--out", str(tmp_path / "o.toml"), *args])
     assert ei.value.code == 2
+
+
+def test_progress_bar_shows_the_best_cost_per_generation(tmp_path, monkeypatch, capsys):
+    class _Tty:
+        def __init__(self, stream):
+            self._s = stream
+
+        def isatty(self):
+            return True
+
+        def __getattr__(self, name):
+            return getattr(self._s, name)
+
+    import sys
+
+    monkeypatch.setattr(sys, "stderr", _Tty(sys.stderr))
+    args = ["--population", "4", "--generations", "2", "--workers", "1"]
+    assert main(["tune", "--stage", "DT", "--out", str(tmp_path / "o.toml"), *args]) == 0
+    err = capsys.readouterr().err
+    assert "tune DT" in err and "2/2" in err and "best " in err
