@@ -399,7 +399,7 @@ def markdown(doc: dict[str, Any]) -> str:
         f"{_num(lp['late_cycle_pct'], '.3f')} %, compute median {_num(lp['compute_median_us'], '.0f')} µs, "
         f"p99 {_num(lp['compute_p99_us'], '.0f')} µs over {lp['cycles']} cycles"
         + (
-            " (lockstep: compute is the runtime's wall time per cycle; the simulated clock never runs late)."
+            " (lockstep: compute is the loop thread's CPU time per cycle; the simulated clock never runs late)."
             if b["mode"] == "lockstep"
             else "."
         ),
