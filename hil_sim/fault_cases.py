@@ -108,9 +108,8 @@ def make_rig(ctx: Ctx) -> Rig:
     return RealtimeRig(ctx.cfg, seed=ctx.seed)
 
 
-def _stroke_s(ctx: Ctx) -> float:
-    """Generous time for one stroke (nominal ≈ 2.7 s), for bounded waits."""
-    return 8.0
+STROKE_WAIT_S = 8.0
+"""Longest wait for one stroke or for a stage of it (a stroke takes about 2.7 s)."""
 
 
 def prelude(ctx: Ctx, rig: Rig, out: Outcome, *, arm: bool = True) -> bool:
@@ -119,7 +118,7 @@ def prelude(ctx: Ctx, rig: Rig, out: Outcome, *, arm: bool = True) -> bool:
     n = ctx.strokes_before
     if n:
         rig.run_until(
-            lambda: rig.loop.stats.strokes >= n or rig.stage in FAULT_STAGES, max_s=n * _stroke_s(ctx) + 2.0
+            lambda: rig.loop.stats.strokes >= n or rig.stage in FAULT_STAGES, max_s=n * STROKE_WAIT_S + 2.0
         )
     if rig.stage in FAULT_STAGES or rig.loop.stats.strokes < n:
         out.prelude_failed = True
@@ -143,9 +142,21 @@ def time_in_stage(rig: Rig) -> float:
     return rig.loop.inputs.t_s - rig.loop.machine.entry_time_s
 
 
-def wait_stage(rig: Rig, stage: Stage, after_s: float, max_s: float) -> bool:
-    """Tick until ``stage`` has lasted ``after_s`` (False if not reached within ``max_s``)."""
-    return rig.run_until(lambda: rig.stage is stage and time_in_stage(rig) >= after_s, max_s)
+def wait_stage(rig: Rig, stage: Stage, after_s: float, max_s: float, out: Outcome | None = None) -> bool:
+    """Tick until ``stage`` has lasted ``after_s``; if not reached within ``max_s``, False (and an error in ``out``).
+
+    Not getting there means the healthy stroke before the fault did not run (something else
+    faulted, in real time typically the shared machine): the run is marked for repetition.
+    """
+    ok = rig.run_until(
+        lambda: (rig.stage is stage and time_in_stage(rig) >= after_s) or rig.stage in FAULT_STAGES, max_s
+    ) and rig.stage is stage
+    if not ok and out is not None:
+        out.prelude_failed = True
+        out.errors.append(
+            f"never {after_s:g} s into {stage.name}: stage {rig.stage.name}, faults {rig.loop.stats.faults}"
+        )
+    return ok
 
 
 def hold(ctx: Ctx, rig: Rig, out: Outcome, from_row: int, from_t: float | None) -> None:
@@ -164,7 +175,7 @@ def hold(ctx: Ctx, rig: Rig, out: Outcome, from_row: int, from_t: float | None) 
             out.notes.append(f"PLC outputs live again at t = {live[0].t:.4f} s without a reset")
 
 
-def recover(ctx: Ctx, rig: Rig, out: Outcome, *, respawn: bool = False) -> None:
+def recover(ctx: Ctx, rig: Rig, out: Outcome) -> None:
     """Operator: clear the cause, bring the slide to BDC, reset, new cycle_start edge; the press must start again.
 
     A fault mid-stroke leaves the slide up, and a stroke starts only at BDC.
@@ -173,10 +184,7 @@ def recover(ctx: Ctx, rig: Rig, out: Outcome, *, respawn: bool = False) -> None:
     so there "recovers" means: back in IDLE on the reset, armed by the new
     edge, and the slide position the only reason left not to start.
     """
-    if respawn:
-        rig.respawn_plc()
-    else:
-        rig.clear()
+    rig.clear()
     at_bdc = rig.to_bdc()
     # the reset press must reach a connected PC with healthy data, or it is missed
     rig.run_until(lambda: rig.loop.link.connected, max_s=5.0)
@@ -190,7 +198,8 @@ def recover(ctx: Ctx, rig: Rig, out: Outcome, *, respawn: bool = False) -> None:
             return True
         return not at_bdc and rig.loop.machine.why_idle(rig.loop.inputs).startswith("slide not at BDC")
 
-    idle and rig.run_until(started_or_only_the_slide_waits, max_s=2.0)
+    if idle:
+        rig.run_until(started_or_only_the_slide_waits, max_s=2.0)
     moved = idle and rig.stage in MOTION_STAGES
     why = "" if moved else rig.loop.machine.why_idle(rig.loop.inputs)
     out.extra["why_idle_after_reset"] = why or None
@@ -253,8 +262,12 @@ def measure(
 
     i_safe = first_row(rig, i_det, ok)
     out.safe = None if i_safe is None else tr.t[i_safe]
-    if out.onset is not None and out.detected < out.onset:
-        out.errors.append(f"reacted at {out.detected:.4f} s, before the fault's onset at {out.onset:.4f} s")
+    if out.onset is None or out.detected < out.onset:
+        # something else faulted first (in real time: the shared machine stalled the loop or the
+        # soft-PLC), so the fault under test never had its turn: a run to repeat, not a verdict
+        out.prelude_failed = True
+        if out.onset is not None:
+            out.errors.append(f"reacted at {out.detected:.4f} s, before the fault's onset at {out.onset:.4f} s")
 
 
 def plc_safe_time(rig: Rig, onset: float | None) -> float | None:
@@ -298,7 +311,7 @@ def scenario_case(
             if prelude(ctx, rig, out):
                 row0 = len(rig.trace)
                 rig.inject(scenario, stage=stage, after_s=after_s, **{**params, **ctx.params})
-                hold_from = react(rig, out, _stroke_s(ctx))
+                hold_from = react(rig, out, STROKE_WAIT_S)
                 if hold_from is not None:
                     hold(ctx, rig, out, hold_from, rig.now())
                     recover(ctx, rig, out)
@@ -328,13 +341,18 @@ def plc_kill(ctx: Ctx) -> Outcome:
     rig = make_rig(ctx)
     row0 = hold_from = None
     try:
-        if prelude(ctx, rig, out) and wait_stage(rig, Stage.BL, 0.2, _stroke_s(ctx)):
+        if prelude(ctx, rig, out) and wait_stage(rig, Stage.BL, 0.2, STROKE_WAIT_S, out):
             row0 = len(rig.trace)
             out.onset = rig.kill_plc()
             hold_from = react(rig, out, 2.0)
             if hold_from is not None:
+                # a cold-started PLC comes back with cycle_start still held: the hold covers that
+                rig.run_for(0.2)
+                rig.respawn_plc()
+                back = rig.run_until(lambda: rig.loop.link.connected, max_s=5.0)
+                out.extra["reconnected_after_respawn"] = back
                 hold(ctx, rig, out, hold_from, None)
-                recover(ctx, rig, out, respawn=True)
+                recover(ctx, rig, out)
     finally:
         finish(ctx, rig, out)
     if row0 is not None:
@@ -434,12 +452,12 @@ def disk_full(ctx: Ctx) -> Outcome:
                 unwritable_at = rig.now()
                 rig.run_until(
                     lambda: rig.loop.stats.strokes >= target or rig.stage in FAULT_STAGES,
-                    max_s=n_bad * _stroke_s(ctx) + 2.0,
+                    max_s=n_bad * STROKE_WAIT_S + 2.0,
                 )
                 _wait_writer(writer, target, rig)
             # space is back: the next stroke's trace must be written again
             rig.run_until(
-                lambda: rig.loop.stats.strokes >= target + 1 or rig.stage in FAULT_STAGES, max_s=_stroke_s(ctx)
+                lambda: rig.loop.stats.strokes >= target + 1 or rig.stage in FAULT_STAGES, max_s=STROKE_WAIT_S
             )
     finally:
         finish(ctx, rig, out)
@@ -504,13 +522,15 @@ def _wait_writer(writer, n: int, rig: Rig | None = None, max_s: float = 5.0) -> 
 # --------------------------------------------------------------------------
 def overrun(ctx: Ctx) -> Outcome:
     out = Outcome()
-    stall_s = float(ctx.params.get("stall_s", 0.03))
+    # long enough to miss more deadlines than supervision.overrun_cycles tolerates, short of the PLC's watchdog
+    default = max(0.03, (ctx.cfg.supervision.overrun_cycles + 5) * ctx.period)
+    stall_s = float(ctx.params.get("stall_s", default))
     out.extra["stall_s"] = stall_s
     rig = make_rig(ctx)
     row0 = hold_from = None
     restore: Callable[[], None] | None = None
     try:
-        if prelude(ctx, rig, out) and wait_stage(rig, Stage.BL, 0.1, _stroke_s(ctx)):
+        if prelude(ctx, rig, out) and wait_stage(rig, Stage.BL, 0.1, STROKE_WAIT_S, out):
             row0 = len(rig.trace)
             if isinstance(rig, LockstepRig):
                 out.onset = _stall_lockstep(rig, stall_s)
@@ -532,6 +552,15 @@ def overrun(ctx: Ctx) -> Outcome:
         t = rig.trace.t[row0:]
         gaps = [b - a for a, b in itertools.pairwise(t)]
         out.extra["longest_gap_ms"] = round(max(gaps) * 1e3, 3) if gaps else None
+        if out.onset is not None:
+            # how long the loop did not run, as it saw it: the stall, plus however long the
+            # scheduler took to give the CPU back after the load let go
+            tr = rig.trace
+            before = [k for k in range(row0, len(tr)) if tr.t[k] <= out.onset]
+            i = before[-1] if before else row0
+            if i + 1 < len(tr):
+                out.extra["starved_s"] = max(0.0, tr.t[i + 1] - tr.t[i] - ctx.period)
+                out.extra["starved_ms"] = round(out.extra["starved_s"] * 1e3, 3)
     return out
 
 
@@ -590,9 +619,9 @@ def slug(ctx: Ctx) -> Outcome:
         if prelude(ctx, rig, out):
             row0 = len(rig.trace)
             rig.inject("slug", stage="FA", thickness_m=float(ctx.params.get("thickness_m", 0.003)))
-            hold_from = react(rig, out, _stroke_s(ctx))
+            hold_from = react(rig, out, STROKE_WAIT_S)
             if hold_from is not None:
-                rig.run_until(lambda: rig.stage in (Stage.HALT, Stage.FAULT), max_s=_stroke_s(ctx))
+                rig.run_until(lambda: rig.stage in (Stage.HALT, Stage.FAULT), max_s=STROKE_WAIT_S)
                 hold_from = len(rig.trace)
                 hold(ctx, rig, out, hold_from, rig.now())
                 recover(ctx, rig, out)
@@ -660,7 +689,7 @@ def bad_reload(ctx: Ctx) -> Outcome:
     results: dict[str, Any] = {}
     applied = False
     try:
-        if prelude(ctx, rig, out) and wait_stage(rig, Stage.BL, 0.1, _stroke_s(ctx)):
+        if prelude(ctx, rig, out) and wait_stage(rig, Stage.BL, 0.1, STROKE_WAIT_S, out):
             out.onset = rig.now()
             strokes = rig.loop.stats.strokes
             for name, damage in BAD_CONFIGS.items():
@@ -675,14 +704,14 @@ def bad_reload(ctx: Ctx) -> Outcome:
             for k in (1, 2):
                 rig.run_until(
                     lambda k=k: rig.loop.stats.strokes >= strokes + k or rig.stage in FAULT_STAGES,
-                    max_s=_stroke_s(ctx),
+                    max_s=STROKE_WAIT_S,
                 )
             kept = rig.loop.cfg is running and not config_changes(running, rig.loop.cfg)
             # a valid reload still works (so the rejections were not a broken reload path)
             path.write_bytes(_edit(good, ("control.FA.gains.Kp", running.control.FA.gains.Kp * 0.9)))
             box = []
             _reload(rig, svc, box)
-            rig.run_until(lambda: rig.loop.cfg is not running or rig.stage in FAULT_STAGES, max_s=_stroke_s(ctx))
+            rig.run_until(lambda: rig.loop.cfg is not running or rig.stage in FAULT_STAGES, max_s=STROKE_WAIT_S)
             applied = bool(box and box[0].accepted and rig.loop.cfg is not running)
             out.extra.update(
                 rejected={k: not v["accepted"] for k, v in results.items()},
@@ -737,7 +766,7 @@ def _signal_lockstep(ctx: Ctx, sig: int) -> Outcome:
     first = rig.loop
     dead_s = float(ctx.params.get("restart_after_s", 1.0))
     try:
-        if not (prelude(ctx, rig, out) and wait_stage(rig, Stage.BL, 0.2, _stroke_s(ctx))):
+        if not (prelude(ctx, rig, out) and wait_stage(rig, Stage.BL, 0.2, STROKE_WAIT_S, out)):
             return out
         out.onset = t_sig = rig.now()
         expected = first.stats.strokes
@@ -791,7 +820,7 @@ def _first_run_records(ctx: Ctx, rig, out: Outcome, expected: int, before: Trace
     if ctx.params.get("stroke_after_restart", True):
         if stroke is None:
             n = rig.loop.stats.strokes
-            rig.run_until(lambda: rig.loop.stats.strokes > n or rig.stage in FAULT_STAGES, max_s=_stroke_s(ctx))
+            rig.run_until(lambda: rig.loop.stats.strokes > n or rig.stage in FAULT_STAGES, max_s=STROKE_WAIT_S)
             out.extra["strokes_after_restart"] = rig.loop.stats.strokes - n
             _wait_writer(rig.loop.writer, rig.loop.stats.strokes, rig)
         else:
@@ -832,7 +861,7 @@ def _signal_realtime(ctx: Ctx, sig: int) -> Outcome:
         time.sleep(0.05)
         plc.set_inputs(cycle_start=True)
         n = ctx.strokes_before
-        mid = mon.wait_for(lambda s: s.pc.stroke_count >= n and s.pc.stage == Stage.BL, max_s=n * _stroke_s(ctx) + 5)
+        mid = mon.wait_for(lambda s: s.pc.stroke_count >= n and s.pc.stage == Stage.BL, max_s=n * STROKE_WAIT_S + 5)
         if mid is None:
             last = mon.latest()
             out.prelude_failed = True
@@ -919,7 +948,7 @@ def _signal_realtime(ctx: Ctx, sig: int) -> Outcome:
 
         def one_stroke() -> int:
             done = mon.wait_for(
-                lambda s: s.pc.stroke_count >= 1 and s.pc.stage == Stage.IDLE, max_s=_stroke_s(ctx)
+                lambda s: s.pc.stroke_count >= 1 and s.pc.stage == Stage.IDLE, max_s=STROKE_WAIT_S
             )
             time.sleep(0.3)  # the writer thread writes the trace after the landing cycle
             return 1 if done else 0

@@ -95,7 +95,7 @@ class FaultCase:
 def _cases() -> dict[str, FaultCase]:
     F = FaultCode
     rows: list[FaultCase] = [
-        FaultCase("plc-kill", "the PLC process is killed mid-BL (a cold-started PLC comes back later)", "link",
+        FaultCase("plc-kill", "the PLC process is killed mid-BL; a cold-started one comes back 0.2 s later", "link",
                   (F.LINK_DOWN,), fc.plc_kill),
         FaultCase("plc-freeze", "half-open PLC mid-BL: TCP up, nothing answered, for 0.3 s", "link",
                   (F.LINK_TIMEOUT,), fc.scenario_case("freeze", stage="BL", after_s=0.2, safe_where="pc",
@@ -118,9 +118,9 @@ def _cases() -> dict[str, FaultCase]:
                   fc.scenario_case("spike", stage="BL", after_s=0.1, magnitude_mm=5.0, duration_s=0.003)),
         FaultCase("sensor-stuck", "slide position frozen for 0.3 s, 0.1 s into BL", "window", (F.SENSOR_STUCK,),
                   fc.scenario_case("stuck", stage="BL", after_s=0.1, duration_s=0.3)),
-        FaultCase("sensor-range", "slide position reads +500 mm (beyond the BTL7's range), 0.1 s into BL", "data",
-                  (F.POSITION_RANGE,),
-                  fc.scenario_case("spike", stage="BL", after_s=0.1, magnitude_mm=500.0, duration_s=None)),
+        FaultCase("sensor-range", "slide position reads +500 mm (beyond the BTL7's range) for 0.2 s, 0.1 s into BL",
+                  "data", (F.POSITION_RANGE,),
+                  fc.scenario_case("spike", stage="BL", after_s=0.1, magnitude_mm=500.0, duration_s=0.2)),
         FaultCase("slug", "a 3 mm slug on the die: DT must see it, return to BDC and halt", "data", (F.SLUG,),
                   fc.slug),
     ]
@@ -128,7 +128,8 @@ def _cases() -> dict[str, FaultCase]:
         rows.append(FaultCase(f"estop-{st}", f"E-stop chain opens 50 ms into {st} (closed again 0.2 s later)", "data",
                               (F.ESTOP,), fc.scenario_case("estop", stage=st, after_s=0.05, duration_s=0.2)))
     rows += [
-        FaultCase("overrun", "the loop's CPU is taken for 30 ms mid-BL (a bounded load process)", "timing",
+        FaultCase("overrun", "the loop's CPU is taken mid-BL for longer than overrun_cycles allows (a bounded load "
+                  "process; 30 ms at the defaults)", "timing",
                   (F.DEADLINE_OVERRUN,), fc.overrun),
         FaultCase("disk-full", "the trace directory refuses writes (full disk, or read-only) for one stroke",
                   "records", (F.NONE,), fc.disk_full, recovers=False),
@@ -158,8 +159,9 @@ def bound(case: FaultCase, cfg: PressConfig, extra: dict[str, Any] | None = None
         n = cfg.supervision.stuck_cycles
         return 1e3 * (n + 2) * P, "supervision.stuck_cycles + 2 loop periods (the fault is defined over that window)"
     if case.kind == "timing":
-        stall = (extra or {}).get("stall_s", 0.03)
-        return 1e3 * (stall + 2 * P), "the starvation itself + 2 loop periods (nothing runs while starved)"
+        e = extra or {}
+        starved = e.get("starved_s", e.get("stall_s", 0.03))
+        return 1e3 * (starved + 2 * P), "the starvation as the loop saw it + 2 periods (nothing runs while starved)"
     if case.kind == "service-stop":
         return 1e3 * 3 * P, "3 loop periods from the signal"
     if case.kind == "service-kill":
@@ -261,6 +263,8 @@ def run_case(
             work = base / f"attempt-{attempt}"
             work.mkdir()
             cfg = rig_config(config if isinstance(config, PressConfig) else None, work / "data")
+            if mode == "realtime" and not isinstance(config, PressConfig):
+                cfg = _realtime_defaults(cfg)
             ctx = fc.Ctx(name, mode, cfg, seed, work, strokes_before, hold_s, variant, dict(params))
             try:
                 out = case.runner(ctx)
@@ -279,6 +283,20 @@ def run_case(
             tmp.cleanup()
     doc["wall_s"] = round(time.perf_counter() - t0, 2)
     return _jsonable(doc)
+
+
+REALTIME_OVERRUN_CYCLES = 25
+"""``supervision.overrun_cycles`` for real-time runs with the default config (50 ms at 500 Hz).
+
+The soft-PLC bench runs the loop without ``SCHED_FIFO`` on a shared 2-core machine, where a
+3-period hiccup (the production setting) is routine and would fault the press before the
+fault under test; the ``overrun`` case starves the loop for longer than this instead."""
+
+
+def _realtime_defaults(cfg: PressConfig) -> PressConfig:
+    d = cfg.model_dump()
+    d["supervision"]["overrun_cycles"] = REALTIME_OVERRUN_CYCLES
+    return PressConfig.model_validate(d)
 
 
 def _document(case: FaultCase, ctx: fc.Ctx, out: fc.Outcome, skipped: str | None) -> dict[str, Any]:
@@ -339,12 +357,13 @@ def _document(case: FaultCase, ctx: fc.Ctx, out: fc.Outcome, skipped: str | None
             "seed": ctx.seed,
             "rate_hz": ctx.cfg.loop.rate_hz,
             "io_timeout_ms": ctx.cfg.plc.io_timeout_s * 1e3,
+            "overrun_cycles": ctx.cfg.supervision.overrun_cycles,
             "strokes_before": ctx.strokes_before,
             "hold_s": ctx.hold_s,
             "variant": ctx.variant,
             **ctx.params,
         },
-        **{k: v for k, v in out.extra.items() if k not in ("stall_s",)},
+        **{k: v for k, v in out.extra.items() if k not in ("stall_s", "starved_s")},
     }
     if "stall_s" in out.extra:
         doc["settings"]["stall_s"] = out.extra["stall_s"]

@@ -6,6 +6,9 @@ output against the acceptance bound, motion resuming without a reset, recovery
 after a reset, and the records of the completed strokes.  Cases the runtime does
 not pass yet are ``xfail(strict=True)`` with the file that needs the change: they
 turn into failures the day they are fixed, so the marker cannot outlive the bug.
+(Deadline overruns going unnoticed, a restarted service overwriting the previous
+run's traces and the trace writer dying on a bad path were found this way and
+fixed in runtime/supervision.py and runtime/telemetry.py.)
 """
 
 from __future__ import annotations
@@ -25,34 +28,16 @@ ISSUE_NAMES = [
     "overrun", "disk-full", "bad-reload", "sigterm", "sigkill",
 ]
 
-OVERRUN = (
-    "runtime/loop.py: tick() re-anchors the deadline after a late cycle, and the next cycle's lateness is "
-    "measured against the re-anchored deadline, so DEADLINE_OVERRUN never fires: a 30 ms stall (15 missed "
-    "periods) mid-BL passes unnoticed (a stall > plc watchdog is caught only by the PLC)"
-)
 SLUG = (
     "runtime/phased.py: DT -> SLUG_RETURN keeps the pump command bumpless (same actuator), so the DT's upward "
-    "command goes on for ~5 cycles (10 ms) after the slug is seen; a reversal should start from 0 rpm"
+    "command goes on for ~4-5 cycles (8-10 ms) after the slug is seen; a reversal should start from 0 rpm"
 )
-RESTART_OVERWRITES = (
-    "runtime/telemetry.py: stroke numbering restarts at 1 in every process, so the restarted service's first "
-    "trace replaces stroke-0000001.csv of the run before it (records lost, and not counted)"
-)
-
-
-def _known(check: str) -> dict[str, str]:
-    return {
-        "code": {"overrun": OVERRUN},
-        "bound": {"overrun": OVERRUN, "slug": SLUG},
-        "resume": {"overrun": OVERRUN},
-        "recovery": {"overrun": OVERRUN},
-        "records": {"sigterm": RESTART_OVERWRITES, "sigkill": RESTART_OVERWRITES},
-        "errors": {"overrun": OVERRUN, "sigterm": RESTART_OVERWRITES, "sigkill": RESTART_OVERWRITES},
-    }[check]
+KNOWN: dict[str, dict[str, str]] = {"bound": {"slug": SLUG}}
+"""check -> case -> why it fails today (strict xfail: the marker must go with the fix)."""
 
 
 def _params(names, check: str):
-    known = _known(check)
+    known = KNOWN.get(check, {})
     return [
         pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=known[n])) if n in known else n for n in names
     ]

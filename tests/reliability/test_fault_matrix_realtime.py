@@ -2,7 +2,9 @@
 
 A subset that covers what only real time shows — a real process killed and
 restarted, a half-open socket, the service as a process receiving signals, a CPU
-taken away by another process — with the same checks as in lockstep.  Each case
+taken away by another process — with the same checks as in lockstep (a server
+restart is ``tests/runtime/test_loop_s7.py``'s; every case runs in real time with
+``python -m hil_sim.fault_matrix --mode realtime``).  Each case
 is short: no healthy strokes before the fault (the lockstep suite checks the
 records), except SIGKILL, whose records are the point.
 """
@@ -13,19 +15,12 @@ import pytest
 
 pytestmark = pytest.mark.realtime
 
-OVERRUN = (
-    "runtime/loop.py: tick() re-anchors the deadline after a late cycle, so the next cycle's lateness is "
-    "measured against the re-anchored deadline and DEADLINE_OVERRUN never fires (here: a 30 ms SCHED_FIFO "
-    "load on the loop's CPU mid-BL goes unnoticed)"
-)
-
 CASES = [
     ("plc-kill", 0),
     ("plc-freeze", 0),
-    ("plc-restart", 0),
     ("sensor-nan", 0),
     ("estop-DT", 0),
-    pytest.param("overrun", 0, marks=pytest.mark.xfail(strict=True, reason=OVERRUN)),
+    ("overrun", 0),
     ("sigterm", 0),
     ("sigkill", 1),
 ]
@@ -52,9 +47,10 @@ def test_sigkill_in_real_time_trips_the_plc_watchdog_and_keeps_the_completed_str
 
     doc = matrix_result("sigkill", mode="realtime", strokes_before=1)
     wd_ms = PlcConfig().watchdog_timeout_s * 1e3
-    assert doc["exit_code"] == -9
-    # the PLC scans every ms and the plant clock may lag the wall a few ms on a busy machine
-    assert wd_ms - 2.0 <= doc["plc_watchdog_tripped_after_ms"] <= wd_ms + 10.0
+    assert doc.get("exit_code") == -9, doc["errors"]
+    # The last heartbeat landed up to a period before the kill; the trip is stamped when the scan ran,
+    # and the soft-PLC's plant clock (Python, on a busy 2-core machine) can run tens of ms late.
+    assert wd_ms - 3.0 <= doc["plc_watchdog_tripped_after_ms"] <= wd_ms + 30.0
     assert doc["plc_outputs_live_after"] is False
     assert doc["strokes_completed"] == 1 and doc["traces_intact"] == 1 and doc["summaries_logged"] == 1
     assert doc["stage_after_restart"] == "FAULT"

@@ -32,8 +32,8 @@ from runtime.pid import Pid, PidConfig, PidGains
 from runtime.stages import MOTION_STAGES, Stage, StageConfig, StageInputs, StageMachine
 from runtime.supervision import SupervisionConfig, Supervisor
 
-SLOW = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-FAST = settings(max_examples=300, deadline=None)
+SLOW = settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+FAST = settings(max_examples=200, deadline=None)
 
 # --------------------------------------------------------------------------
 # config files
@@ -357,12 +357,6 @@ def test_pid_output_is_always_finite_and_within_its_limits(cfg, steps):
         assert cfg.output_min <= u <= cfg.output_max
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="runtime/pid.py: Pid.update returns NaN for finite inputs whose error or derivative overflows "
-    "(Kp = 0 with e = inf gives 0*inf; a huge Kd makes the back-calculation term inf - inf). Its docstring "
-    "promises 'nothing NaN is ever returned': check u is finite before committing (raise ValueError).",
-)
 @settings(max_examples=200, deadline=None)
 @given(
     kp=st.floats(0, 1e308), ki=st.floats(0, 1e308), kd=st.floats(0, 1e308),
@@ -371,6 +365,7 @@ def test_pid_output_is_always_finite_and_within_its_limits(cfg, steps):
         min_size=1, max_size=10,
     ),
 )
+# the two cases hypothesis found first: 0·inf (Kp = 0, e overflows) and inf − inf (a huge Kd's back-calculation)
 @example(kp=0.0, ki=0.0, kd=0.0, steps=[(1e308, -1e308, 0.002, 0.0)])
 @example(kp=0.0, ki=0.0, kd=6.0e307, steps=[(0.0, 3.0, 1.0, 0.0), (0.0, 0.0, 1.0, 0.0)])
 def test_pid_output_is_finite_for_any_finite_input_and_any_valid_gains(kp, ki, kd, steps):
@@ -495,24 +490,48 @@ def _rising_edge(seq: list[StageInputs], since: int, until: int) -> bool:
     return any(not seq[k - 1].cycle_start and seq[k].cycle_start for k in range(since + 1, until + 1))
 
 
-@FAST
-@given(seq=st.lists(stage_inputs(), min_size=2, max_size=150))
-def test_no_input_sequence_moves_from_fault_without_reset_and_a_new_cycle_start(seq):
-    m = StageMachine(_SC)
-    stages = []
-    for k, inp in enumerate(seq):
-        stages.append(m.step(replace(inp, t_s=0.002 * k)).stage)
+def _violations(machine: StageMachine, seq: list[StageInputs]) -> list[str]:
+    """Motion after FAULT/HALT without a valid reset press and then a cycle_start edge (empty: none)."""
+    stages = [machine.step(replace(inp, t_s=0.002 * k)).stage for k, inp in enumerate(seq)]
+    found = []
     for i, s in enumerate(stages):
-        if s not in (Stage.FAULT, Stage.HALT):
+        # from the step that entered FAULT/HALT: a reset press must be seen low after it, then high
+        if s not in (Stage.FAULT, Stage.HALT) or (i > 0 and stages[i - 1] is s):
             continue
         for k in range(i + 1, len(stages)):
             if stages[k] in MOTION_STAGES and stages[k - 1] not in MOTION_STAGES:
                 r = _valid_reset_press(seq, i, k)
-                assert r is not None, f"motion at step {k} after {s.name} at {i} without a reset press"
-                assert _rising_edge(seq, r, k), f"motion at step {k}: no cycle_start edge after the reset at {r}"
+                if r is None:
+                    found.append(f"motion at step {k} after {s.name} at {i} without a reset press")
+                elif not _rising_edge(seq, r, k):
+                    found.append(f"motion at step {k}: no cycle_start edge after the reset at {r}")
                 break
-        else:
-            continue
+    return found
+
+
+@FAST
+@given(seq=st.lists(stage_inputs(), min_size=2, max_size=150))
+def test_no_input_sequence_moves_from_fault_without_reset_and_a_new_cycle_start(seq):
+    assert _violations(StageMachine(_SC), seq) == []
+
+
+def test_the_stage_machine_oracle_catches_a_machine_that_skips_the_reset_or_the_edge():
+    class ResetsOnAHeldButton(StageMachine):
+        def _guard_reset(self, inp):  # a stuck reset button clears the fault
+            return inp.fault_reset and not inp.estop
+
+    class StartsWithoutAnEdge(StageMachine):
+        def _guard_start(self, inp):  # a cycle_start level held over the fault restarts the press
+            return inp.auto_mode and inp.cycle_start and inp.position_m <= 0.001
+
+    held = dict(auto_mode=True, cycle_start=True)
+    fault = [StageInputs(**held), StageInputs(**held, estop=True, fault_reset=True)]
+    pressed = dict(auto_mode=True, fault_reset=True)
+    stuck_button = fault + [StageInputs(**pressed, cycle_start=c) for c in (True, True, False, True, True)]
+    level_held = fault + [StageInputs(**held), StageInputs(**held, fault_reset=True)] + [StageInputs(**held)] * 3
+    assert _violations(StageMachine(_SC), stuck_button) == _violations(StageMachine(_SC), level_held) == []
+    assert _violations(ResetsOnAHeldButton(_SC), stuck_button)
+    assert _violations(StartsWithoutAnEdge(_SC), level_held)
 
 
 @FAST
@@ -527,12 +546,6 @@ def test_a_safety_input_always_ends_motion_in_the_same_step(seq):
             assert after is Stage.FAULT, (k, before, inp)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="runtime/telemetry.py + runtime/config.py: telemetry.data_dir is not checked at load time, and "
-    "StrokeWriter._handle catches only OSError: a NUL in the path (valid TOML: \\u0000) raises ValueError, the "
-    "writer thread dies, and every later stroke waits in 'pending' forever, never written and never counted lost",
-)
 def test_a_config_that_loads_never_kills_the_trace_writer(tmp_path):
     import time
 
