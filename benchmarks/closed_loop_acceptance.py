@@ -17,7 +17,10 @@ error budget (before contact / under load / breakthrough).
 Usage::
 
     .venv/bin/python benchmarks/closed_loop_acceptance.py [--strokes 3] [--seeds 0 1 2]
-        [--cases default parts rates]
+        [--cases default parts rates ablation]
+
+``ablation`` switches each term of the shipped configuration off in turn (and scales
+the pressure-feedback gain and the pump-stage PI gains) and prints the rms ratios.
 """
 
 from __future__ import annotations
@@ -143,11 +146,63 @@ def print_table9(runs) -> None:
         )
 
 
+_SCALED = "scaled by the factor at the end of the label"
+ABLATIONS: dict[str, dict[str, object]] = {
+    "no pressure feedback": {"control.pressure_feedback.enabled": False},
+    "no load model": {"control.pressure_feedback.load_model": False},
+    "no compression flow": {"control.pressure_feedback.compressibility_feedforward": False},
+    "no FA pre-load": {"control.preload.enabled": False, "profile.fa_start": "entry"},
+    "no BL compression ff": {"control.compression_feedforward.enabled": False},
+    "linear ramps": {"profile.ramp_jerk_m_s3": None},
+    "untapered decel": {"profile.decel_taper_start_m": 0.0, "profile.decel_taper_end_m": 0.0},
+    "valve bias 12.8 mA": {"control.actuators.valve_bias_mA": 12.8, "control.actuators.valve_ff_mA_per_m_s": 0.0},
+    "pressure fb gain x0.6": {"control.pressure_feedback.gain_rpm_per_Pa": 0.6 * 3.5e-4},
+    "pressure fb gain x1.5": {"control.pressure_feedback.gain_rpm_per_Pa": 1.5 * 3.5e-4},
+    "FA/DT/FR gains x2": {f"control.{s}.gains.{g}": _SCALED for s in ("FA", "DT", "FR") for g in ("Kp", "Ki")},
+    "FA/DT/FR gains x3": {f"control.{s}.gains.{g}": _SCALED for s in ("FA", "DT", "FR") for g in ("Kp", "Ki")},
+}
+
+
+def _with(overrides: dict[str, object], label: str) -> PressConfig:
+    d = PressConfig().model_dump()
+    for path, v in overrides.items():
+        keys = path.split(".")
+        node = d
+        for k in keys[:-1]:
+            node = node[k]
+        if v is _SCALED:
+            v = node[keys[-1]] * float(label.split("x")[-1])
+        node[keys[-1]] = v
+    return PressConfig.model_validate(d)
+
+
+def ablation(seeds: list[int], strokes: int) -> None:
+    """Each term of the shipped configuration switched off (or a gain scaled) in turn: rms ratio to ff-only."""
+    base = PressConfig()
+    ff = [stage_rms(run_strokes(feedforward_only(base), seed=s, strokes=strokes))[0] for s in seeds]
+    ff_mean = {k: float(np.sqrt(np.mean([f[k] ** 2 for f in ff]))) for k in STAGE_NAMES}
+    print(f"\n== what each term buys: {len(seeds)} seeds × {strokes} strokes, rms ratio to ff-only")
+    print(f"{'variant':<24}" + "".join(f"{s:>8}" for s in STAGE_NAMES) + f"{'strokes':>9}{'faults':>7}")
+    for label, over in [("shipped defaults", {}), *ABLATIONS.items()]:
+        cfg = _with(over, label)
+        rs = [run_strokes(cfg, seed=s, strokes=strokes) for s in seeds]
+        w = [stage_rms(r)[0] for r in rs]
+        q = {k: float(np.sqrt(np.mean([x[k] ** 2 for x in w]))) / ff_mean[k] for k in STAGE_NAMES}
+        print(
+            f"{label:<24}"
+            + "".join(f"{q[k]:8.3f}" for k in STAGE_NAMES)
+            + f"{sum(r.strokes for r in rs):>9}{sum(len(r.faults) for r in rs):>7}",
+            flush=True,
+        )
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--strokes", type=int, default=3)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--cases", nargs="+", default=["default", "parts", "rates"], choices=["default", "parts", "rates"])
+    ap.add_argument(
+        "--cases", nargs="+", default=["default", "parts", "rates"], choices=["default", "parts", "rates", "ablation"]
+    )
     args = ap.parse_args(argv)
     cfg = PressConfig()
     print(
@@ -169,6 +224,8 @@ def main(argv: list[str] | None = None) -> int:
             case(f"loop {rate:g} Hz", with_rate(cfg, rate), args.seeds, args.strokes)
     if runs:
         print_table9(runs)
+    if "ablation" in args.cases:
+        ablation(args.seeds, args.strokes)
     return 0
 
 

@@ -20,7 +20,7 @@ The controller reads the PLC's pressures through a state interface (as the
 runtime loop does), and FA's ramp waits for lift-off through a
 :class:`runtime.profile.RampClock` when the profile says so.  ``--preset table4``
 runs the paper's configuration (:func:`runtime.phased.table4_config`, FA ramp
-from FA entry, linear ramps) instead of the shipped defaults; ``--gain-scale``
+from FA entry, linear ramps, constant decelerations) instead of the shipped defaults; ``--gain-scale``
 multiplies its (or the defaults') gains.  For the acceptance figures of the
 shipped defaults (the runtime's own loop, several strokes, seeds, parts and
 rates) see ``benchmarks/closed_loop_acceptance.py``.
@@ -220,7 +220,10 @@ def main(argv: list[str] | None = None) -> int:
         factors = dict.fromkeys(("FA", "DT", "BL", "FR"), float(args.gain_scale))
     base = table4_config() if args.preset == "table4" else PhasedPidConfig()
     control = scaled(base.model_copy(update={"handover": args.handover}), factors, args.tf)
-    pcfg = ProfileConfig(fa_start="entry") if args.preset == "table4" else ProfileConfig()
+    if args.preset == "table4":  # the paper's set-point: FA from entry, linear ramps, constant decelerations
+        pcfg = ProfileConfig(fa_start="entry", ramp_jerk_m_s3=None, decel_taper_start_m=0.0, decel_taper_end_m=0.0)
+    else:
+        pcfg = ProfileConfig()
     bl = None
     if args.bl == "fuzzy":
         from runtime.fuzzy import FuzzyConfig

@@ -543,12 +543,12 @@ class PhasedController:
             )
         pump = stage != "BL"
         p_f = p_m = 0.0
-        if self._state is not None:
-            # read (and check) before anything changes
-            if pump:
+        # read (and check) the pressures the active terms use, before anything changes
+        if pump:
+            if self._fb is not None or self._pre_on:
                 p_f = self._pressure("fast_pressure_Pa")
-            else:
-                p_m = self._pressure("main_pressure_Pa")
+        elif self._comp is not None:
+            p_m = self._pressure("main_pressure_Pa")
         out = self.outputs
         ff = self.feedforward_for(stage, target_m_s)
         prev = self._stage

@@ -140,7 +140,11 @@ class CompressionFeedforwardConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    enabled: bool = Field(True, description="add C_m·(dp_m/dt)/A_m to the BL target speed in the valve feed-forward")
+    enabled: bool = Field(
+        True,
+        description="add C_m·(dp_m/dt)/A_m to the BL target speed in the valve feed-forward (lockstep plant: BL rms "
+        "unchanged on the default part, 0.82 instead of 0.93 of feed-forward only on the 2 mm part)",
+    )
     fraction: float = Field(
         0.5,
         ge=0.0,

@@ -117,7 +117,9 @@ def test_prime_sets_the_pressure_the_term_regulates_to():
 
 
 def test_compression_feedforward_is_the_compression_flow_as_a_speed():
-    c = CompressionFeedforward(CompressionFeedforwardConfig(filter_s=0.005, fraction=1.0), 0.059, 1.2e9, 0.48)
+    c = CompressionFeedforward(
+        CompressionFeedforwardConfig(enabled=True, filter_s=0.005, fraction=1.0), 0.059, 1.2e9, 0.48
+    )
     c.reset(0.0)
     rate = 5e7  # 500 bar/s
     for k in range(1, 200):
@@ -199,7 +201,10 @@ def test_fr_entry_pushes_oil_in_when_the_fast_cylinders_are_empty():
 
 def test_bl_compression_feedforward_opens_on_rising_and_closes_on_falling_main_pressure():
     st = State(main_pressure_Pa=1e5)
-    cfg = PhasedPidConfig(BL=PhasedPidConfig().BL.model_copy(update={"gains": PidGains(), "slew_per_s": None}))
+    cfg = PhasedPidConfig(
+        BL=PhasedPidConfig().BL.model_copy(update={"gains": PidGains(), "slew_per_s": None}),
+        compression_feedforward=CompressionFeedforwardConfig(enabled=True),
+    )
     ctl = PhasedController(cfg, state=st)
     ref = PhasedController(cfg)  # no state: no compression term
     for k in range(200):
@@ -225,7 +230,8 @@ def test_bl_compression_feedforward_opens_on_rising_and_closes_on_falling_main_p
 @pytest.mark.parametrize("field", ["fast_pressure_Pa", "main_pressure_Pa"])
 def test_a_non_finite_pressure_raises_and_changes_nothing(field):
     st = State(fast_pressure_Pa=6e6, main_pressure_Pa=1e6)
-    ctl = PhasedController(PhasedPidConfig(), state=st)
+    cfg = PhasedPidConfig(compression_feedforward=CompressionFeedforwardConfig(enabled=True))
+    ctl = PhasedController(cfg, state=st)
     stage = "FA" if field == "fast_pressure_Pa" else "BL"
     ctl.update(stage, 0.02, 0.02, DT)
     before = (ctl.outputs.pump_rpm, ctl.outputs.valve_mA, ctl.stage, ctl.pressure_rpm)
@@ -233,6 +239,15 @@ def test_a_non_finite_pressure_raises_and_changes_nothing(field):
     with pytest.raises(ValueError, match=field):
         ctl.update(stage, 0.02, 0.02, DT)
     assert (ctl.outputs.pump_rpm, ctl.outputs.valve_mA, ctl.stage, ctl.pressure_rpm) == before
+
+
+def test_a_pressure_no_active_term_uses_is_not_read():
+    st = State(fast_pressure_Pa=math.nan, main_pressure_Pa=math.nan)
+    cfg = PhasedPidConfig(compression_feedforward=CompressionFeedforwardConfig(enabled=False))
+    ctl = PhasedController(cfg, state=st)
+    assert ctl.update("BL", 0.01, 0.01, DT).valve_mA > 0.0
+    with pytest.raises(ValueError, match="fast_pressure_Pa"):
+        ctl.update("FR", -0.05, -0.05, DT)
 
 
 def test_hold_pressures_follow_the_press_data():
