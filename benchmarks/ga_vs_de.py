@@ -90,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     from hil_sim.plant import PlantConfig
     from runtime.config import PressConfig
     from tuning.tune_pool import EvaluatorPool, StageSpec
-    from tuning.tune_sim import reference_stroke
+    from tuning.tune_sim import reference_stroke, stroke_until
 
     cfg, plant = PressConfig(), PlantConfig()
     budget = args.population + args.generations * (args.population - 2)
@@ -104,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     with EvaluatorPool(args.workers) as pool:
         for stage in args.stages.split(","):
-            ref = reference_stroke(cfg, plant, stop_after=stage)
+            ref = reference_stroke(cfg, plant, stop_after=stroke_until(stage, cfg.tuning))
             pool.set_stage(StageSpec(cfg, plant, ref.entries[stage]))
             g = getattr(cfg.control, stage).gains
             x0 = [[g.Kp, g.Ki, g.Kd]]
@@ -145,9 +145,9 @@ def _throughput(cfg, plant, stage, population, repeats=5):
     import os
 
     from tuning.tune_pool import EvaluatorPool, StageSpec
-    from tuning.tune_sim import reference_stroke
+    from tuning.tune_sim import reference_stroke, stroke_until
 
-    ref = reference_stroke(cfg, plant, stop_after=stage)
+    ref = reference_stroke(cfg, plant, stop_after=stroke_until(stage, cfg.tuning))
     spec = StageSpec(cfg, plant, ref.entries[stage])
     g = getattr(cfg.control, stage).gains
     X = np.array([[g.Kp, g.Ki, g.Kd]]) * np.random.default_rng(0).uniform(0.5, 1.5, (population, 3))

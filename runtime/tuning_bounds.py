@@ -1,20 +1,24 @@
 """``[tuning]``: what ``fbpress tune`` may change and what it minimises.
 
 The GA searches Kp, Ki, Kd of one stage inside box bounds.  The defaults are
-the paper's Table 3, in the paper's units converted to SI with the same scaling
-as the default gains (:func:`runtime.phased.paper_gains`: percent of actuator
-full scale per m/s, so × 25 rpm for the pump P1 in FA/DT/FR and × 0.4 mA for the
-valve YB1 in BL).  The cost of a candidate is a criterion of the speed error
+the paper's Table 3, converted to SI with the scaling in force for its Table 4
+(:func:`runtime.phased.paper_gains`: percent of actuator full scale per m/s, so
+× 25 rpm for the pump P1 in FA/DT/FR and × 0.4 mA for the valve YB1 in BL).
+The cost of a candidate is a criterion ``J`` of the speed error
 ``e = target − v`` over the stage (ITAE ``∫ t|e| dt`` by default, as the paper),
-scaled up by the penalties::
+with penalties::
 
     cost = J · (1 + overshoot_weight · overshoot + saturation_weight · saturation)
            + unfinished_penalty   (only if the stage did not end within its horizon)
+           + handover_weight · J_ref · max(0, J_next / J_next,ref − 1)   (a worse start for the next stage)
 
 ``overshoot`` is the largest excursion beyond the stage's plateau speed as a
 fraction of it, ``saturation`` the fraction of the stage's cycles in which the
-command sat on an output limit.  The runtime never reads this section; it is
-here so that one file describes the press, its gains and how to retune them.
+command sat on an output limit.  ``J_next`` is the next stage's criterion, run
+with its current gains after the candidate's stage; ``J_ref`` and ``J_next,ref``
+are both criteria with the current gains.  The runtime never reads this
+section; it is here so that one file describes the press, its gains and how to
+retune them.
 """
 
 from __future__ import annotations
@@ -133,6 +137,14 @@ class TuningConfig(BaseModel):
         allow_inf_nan=False,
         description="added to the cost of a candidate whose stage does not end within the horizon (or faults), "
         "in the criterion's unit; 1.0 ranks it behind any stage that ends",
+    )
+    handover_weight: float = Field(
+        10.0,
+        ge=0.0,
+        allow_inf_nan=False,
+        description="candidates run on through the next stage (with its current gains) and the cost adds this × "
+        "J_ref × max(0, J_next / J_next,ref − 1): a next stage worse than with the current gains costs, so a "
+        "stage is not improved at the expense of the next one's start; 0 = the stage alone (the paper)",
     )
     horizon_factor: float = Field(
         3.0,

@@ -124,6 +124,13 @@ class EvaluatorPool:
             self._reply(conn)
 
     @property
+    def reference(self):
+        """The current gains' :class:`~tuning.tune_sim.StageCosts` (one row) for the current stage."""
+        if self._local is None:
+            raise RuntimeError("no stage set")
+        return self._local.reference
+
+    @property
     def horizon_s(self) -> float:
         """The current stage's horizon (see :class:`StageEvaluator`)."""
         if self._local is None:

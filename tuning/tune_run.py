@@ -5,7 +5,8 @@ Stages are tuned one after the other in stroke order (FA, DT, BL, FR).  For each
 1. a reference stroke with the gains as they stand — the input config's, with the stages
    tuned before this one already replaced — gives the state at the stage's entry
    (:func:`tuning.tune_sim.reference_stroke`);
-2. ``cost_before``: the cost of the current gains from that entry;
+2. ``cost_before``: the cost of the current gains from that entry (with ``handover_weight > 0``
+   the reference stroke runs on through the next stage, whose criterion enters the cost);
 3. the GA (:func:`tuning.ga.minimize`) searches the stage's ``[tuning.<stage>]`` bounds, the
    current gains (clipped into the bounds) in its first generation, every generation
    evaluated at once on the population press, split over the processes of an
@@ -35,7 +36,7 @@ from runtime.phased import STAGES
 from runtime.pid import PidGains
 from tuning.ga import GaOptions, minimize
 from tuning.tune_pool import EvaluatorPool, StageSpec
-from tuning.tune_sim import reference_stroke
+from tuning.tune_sim import reference_stroke, stroke_until
 
 __all__ = ["TuneError", "TuneOptions", "tune", "with_gains"]
 
@@ -157,7 +158,7 @@ def tune(
     with EvaluatorPool(opt.workers) as pool:
         for stage in order:
             ref = reference_stroke(
-                current, plant_config, noise_seed=opt.seed, plc_config=plc_config, stop_after=stage
+                current, plant_config, noise_seed=opt.seed, plc_config=plc_config, stop_after=stroke_until(stage, tc)
             )
             entry = ref.entries.get(stage)
             if entry is None:
@@ -168,7 +169,7 @@ def tune(
             pool.set_stage(StageSpec(current, plant_config, entry, noise_seed=opt.seed, plc_config=plc_config))
             g0 = getattr(current.control, stage).gains
             x_before = np.array([[g0.Kp, g0.Ki, g0.Kd]])
-            before = pool.evaluate(x_before)
+            before = pool.reference
             bounds = getattr(tc, stage)
             lo0, hi0 = bounds.as_arrays()
             outside = [
@@ -212,12 +213,13 @@ def tune(
                 "cost_best_found": float(after.cost[0]),
                 "improved": improved,
                 "generations": res.generations,
-                "evaluations": res.evaluations + 2,
+                "evaluations": res.evaluations + 2,  # + the current gains and the rounded best
                 "stop_reason": res.stop_reason,
                 "bounds": {"Kp": list(bounds.Kp), "Ki": list(bounds.Ki), "Kd": list(bounds.Kd)},
                 "search_bounds": {"Kp": list(search.Kp), "Ki": list(search.Ki), "Kd": list(search.Kd)},
                 "current_outside_bounds": outside,
                 "horizon_s": pool.horizon_s,
+                "next_stage_in_cost": bool(tc.handover_weight > 0 and np.isfinite(before.next_criterion[0])),
                 "reference_duration_s": entry.duration_s,
                 "before": before.row(0),
                 "after": after.row(0),

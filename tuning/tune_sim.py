@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 import pickle
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -28,7 +28,15 @@ from runtime.stages import Stage
 from tuning.tune_chain import RuntimeChain
 from tuning.tune_press import PressPopulation, PressSnapshot, steps_per_cycle
 
-__all__ = ["NEXT_STAGE", "ReferenceStroke", "StageCosts", "StageEntry", "StageEvaluator", "reference_stroke"]
+__all__ = [
+    "NEXT_STAGE",
+    "ReferenceStroke",
+    "StageCosts",
+    "StageEntry",
+    "StageEvaluator",
+    "reference_stroke",
+    "stroke_until",
+]
 
 NEXT_STAGE = {"FA": Stage.DT, "DT": Stage.BL, "BL": Stage.FR, "FR": Stage.IDLE}
 """The stage a stage ends into on a normal stroke (anything else — FAULT, HALT, a slug — is a failure)."""
@@ -49,6 +57,8 @@ class StageEntry:
     duration_s: float
     chain: bytes = field(repr=False)
     press: PressSnapshot = field(repr=False)
+    next_duration_s: float | None = None
+    """Duration of the following stage in the same stroke (None: FR, or the stroke did not get through it)."""
 
 
 @dataclass
@@ -75,6 +85,12 @@ class ReferenceStroke:
     completed: bool
     failure: str = ""
     trace: dict[str, np.ndarray] | None = None
+
+
+def stroke_until(stage: str, tuning) -> str:
+    """How far a reference stroke must run to tune ``stage``: through the next stage if its cost counts."""
+    nxt = NEXT_STAGE[stage]
+    return nxt.name if tuning.handover_weight > 0.0 and nxt is not Stage.IDLE else stage
 
 
 def reference_stroke(
@@ -104,7 +120,8 @@ def reference_stroke(
     max_time_s : float
         Give up after this much simulated time.
     stop_after : str, optional
-        Stop as soon as this stage has ended normally (its entry is all a tuning run needs).
+        Stop as soon as this stage has ended normally (a tuning run needs the stage it tunes and
+        the one after it).
 
     Returns
     -------
@@ -164,6 +181,10 @@ def reference_stroke(
         for _ in range(n_scans):
             press.scan(ks, pump, valve, active)
         c += 1
+    for name, e in entries.items():
+        nxt = NEXT_STAGE[name].name
+        if nxt in durations:
+            entries[name] = replace(e, next_duration_s=durations[nxt])
     tr = None
     if trace:
         cols = ("t_s", "stage", "position_m", "speed_m_s", "target_m_s", "pump_rpm", "valve_mA", "v_true")
@@ -182,6 +203,8 @@ class StageCosts:
     saturation: np.ndarray
     finished: np.ndarray
     duration_s: np.ndarray
+    next_criterion: np.ndarray
+    next_finished: np.ndarray
 
     def row(self, i: int) -> dict:
         """Candidate ``i`` as plain numbers (for JSON)."""
@@ -192,6 +215,8 @@ class StageCosts:
             "saturation": float(self.saturation[i]),
             "finished": bool(self.finished[i]),
             "duration_s": float(self.duration_s[i]),
+            "next_criterion": float(self.next_criterion[i]) if math.isfinite(self.next_criterion[i]) else None,
+            "next_finished": bool(self.next_finished[i]),
         }
 
     @staticmethod
@@ -206,10 +231,22 @@ def _time_limit_s(config: PressConfig, stage: str) -> float:
 class StageEvaluator:
     """The cost of candidate gains for one stage, from one :class:`StageEntry`, many candidates at once.
 
+    With ``[tuning] handover_weight > 0`` (and a stage after this one), each candidate runs on
+    through the next stage with that stage's current gains, and a next stage that goes worse
+    than with the current gains of this stage costs::
+
+        cost += handover_weight · J_ref · max(0, J_next / J_next,ref − 1)
+
+    (``J_ref``, ``J_next,ref``: this stage's and the next stage's criterion with the current
+    gains, from this entry), so a stage is not bought at the price of a harder start for the
+    next one; a candidate whose next stage does not end normally also pays
+    ``unfinished_penalty``.
+
     Parameters
     ----------
     config : PressConfig
-        Runtime config; ``config.tuning`` defines the cost and the horizon.
+        Runtime config; ``config.tuning`` defines the cost and the horizon; the gains of
+        ``config.control`` are the current ones.
     plant_config : PlantConfig
         The plant.
     entry : StageEntry
@@ -223,8 +260,12 @@ class StageEvaluator:
     ----------
     horizon_s : float
         Longest time a candidate's stage is simulated.
+    next_horizon_s : float or None
+        The same for the next stage (None: the next stage is not part of the cost).
+    reference : StageCosts
+        The current gains' result (one row): the ``J_ref`` and ``J_next,ref`` above.
     evaluations : int
-        Candidates evaluated so far.
+        Candidates evaluated so far (the reference included).
     """
 
     def __init__(
@@ -245,10 +286,17 @@ class StageEvaluator:
         self.plc_config = plc_config
         tc = config.tuning
         self.horizon_s = min(_time_limit_s(config, entry.stage), tc.horizon_factor * entry.duration_s)
+        nxt = NEXT_STAGE[entry.stage]
+        self.next_horizon_s: float | None = None
+        if tc.handover_weight > 0.0 and nxt is not Stage.IDLE and entry.next_duration_s is not None:
+            self.next_horizon_s = min(_time_limit_s(config, nxt.name), tc.horizon_factor * entry.next_duration_s)
         self.evaluations = 0
         self._press: PressPopulation | None = None
         pid = getattr(config.control, entry.stage)
         self._limits = (pid.output_min, pid.output_max)
+        g = pid.gains
+        self.reference = self._run(np.array([[g.Kp, g.Ki, g.Kd]]))
+        self.evaluations += 1
 
     def _population(self, n: int) -> PressPopulation:
         if self._press is None or n != self._press.P:
@@ -271,6 +319,11 @@ class StageEvaluator:
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
             raise ValueError(f"gains row {i}: {g[i].tolist()} must be finite and >= 0")
+        out = self._run(g)
+        self.evaluations += g.shape[0]
+        return out
+
+    def _run(self, g: np.ndarray) -> StageCosts:
         n = g.shape[0]
         cfg, tc, stage_name = self.config, self.config.tuning, self.entry.stage
         press = self._population(n)
@@ -283,6 +336,8 @@ class StageEvaluator:
 
         stage = _STAGE[stage_name]
         nxt = NEXT_STAGE[stage_name]
+        after = NEXT_STAGE.get(nxt.name)
+        follow = self.next_horizon_s is not None
         plateau = chains[0].profile.plateau(stage)
         direction = 1.0 if plateau > 0 else -1.0
         lo, hi = self._limits
@@ -292,9 +347,13 @@ class StageEvaluator:
         period = chains[0].period
         dts = press.scan_period_s
 
-        running = np.ones(n, dtype=bool)  # still in the stage
-        finished = np.zeros(n, dtype=bool)  # ended into the next stage
+        # seg: 0 = in the stage being tuned, 1 = in the next stage, -1 = done
+        seg = np.zeros(n, dtype=np.int8)
+        finished = np.zeros(n, dtype=bool)  # the stage ended into the next one
+        next_finished = np.zeros(n, dtype=bool)  # ... and the next one into the one after it
+        t_seg = np.full(n, t0)  # entry time of the current segment
         J = np.zeros(n)
+        J2 = np.zeros(n)
         peak = np.full(n, -math.inf)
         sat_cycles = np.zeros(n)
         cycles = np.zeros(n)
@@ -302,52 +361,77 @@ class StageEvaluator:
         ks = np.zeros(n, dtype=np.int8)
         pump, valve, target = np.zeros(n), np.zeros(n), np.zeros(n)
         active = np.zeros(n, dtype=bool)
+        horizon = (self.horizon_s, self.next_horizon_s or 0.0)
 
         c = 0
         while True:
             t = t0 + c * period
             pos, pm, pf, ps = press.position_m, press.main_pressure_Pa, press.fast_pressure_Pa, press.supply_pressure_Pa
             hb = press.scans
-            for i in np.flatnonzero(running):
+            for i in np.flatnonzero(seg >= 0):
                 ch = chains[i]
+                k = seg[i]
+                if t - t_seg[i] > horizon[k] + 1e-12:  # still in its segment at the horizon: unfinished
+                    seg[i] = -1
+                    continue
                 if c > 0:
                     s = ch.sense(t, float(pos[i]), hb, float(pm[i]), float(pf[i]), float(ps[i]))
-                    if s is not stage:
-                        running[i] = False
-                        finished[i] = s is nxt
+                    if k == 0 and s is not stage:
                         duration[i] = t - t0
+                        finished[i] = s is nxt
+                        if not (finished[i] and follow):
+                            seg[i] = -1
+                            continue
+                        seg[i], t_seg[i], k = 1, t, 1
+                    elif k == 1 and s is not nxt:
+                        next_finished[i] = s is after
+                        seg[i] = -1
                         continue
                 ch.act()
                 if ch.fault:  # the controller refused its input: the runtime would fault
-                    running[i] = False
-                    duration[i] = t - t0
+                    seg[i] = -1
                     continue
-                u = ch.pump_rpm if pump_stage else ch.valve_mA
-                cycles[i] += 1.0
-                if u <= lo or u >= hi:
-                    sat_cycles[i] += 1.0
+                if k == 0:
+                    u = ch.pump_rpm if pump_stage else ch.valve_mA
+                    cycles[i] += 1.0
+                    if u <= lo or u >= hi:
+                        sat_cycles[i] += 1.0
                 ks[i], pump[i], valve[i] = ch.ks, ch.pump_rpm, ch.valve_mA
                 active[i], target[i] = ch.active, ch.target_m_s
-            if not running.any() or (c + 1) * period > self.horizon_s + 1e-12:
+            if not (seg >= 0).any():
                 break
+            in0, in1 = seg == 0, seg == 1
             for _ in range(n_scans):
                 press.scan(ks, pump, valve, active)
                 v = press.v
-                e = np.where(running, target - v, 0.0)
-                ae = np.abs(e)
+                e = target - v
                 if criterion == "itae":
-                    J += (press.t - t0) * ae * dts
+                    w = (press.t - t_seg) * np.abs(e) * dts
                 elif criterion == "iae":
-                    J += ae * dts
+                    w = np.abs(e) * dts
                 else:
-                    J += e * e * dts
-                peak = np.where(running, np.maximum(peak, direction * (v - plateau)), peak)
+                    w = e * e * dts
+                J += np.where(in0, w, 0.0)
+                J2 += np.where(in1, w, 0.0)
+                peak = np.where(in0, np.maximum(peak, direction * (v - plateau)), peak)
             c += 1
 
-        self.evaluations += n
         overshoot = np.maximum(peak, 0.0) / abs(plateau)
         saturation = np.divide(sat_cycles, cycles, out=np.zeros(n), where=cycles > 0)
         J = np.where(np.isfinite(J), J, math.inf)
+        J2 = np.where(np.isfinite(J2), J2, math.inf)
         cost = J * (1.0 + tc.overshoot_weight * overshoot + tc.saturation_weight * saturation)
         cost = cost + np.where(finished, 0.0, tc.unfinished_penalty)
-        return StageCosts(cost, J, overshoot, saturation, finished, duration)
+        if follow:
+            ref = getattr(self, "reference", None)
+            if ref is None:  # the reference run itself: J_next / J_next,ref = 1 by definition
+                j_ref, j2_ref = J, np.where(J2 > 0.0, J2, 1.0)
+            else:
+                j_ref, j2_ref = ref.criterion[0], max(float(ref.next_criterion[0]), 1e-300)
+            # One-sided: a next stage worse than with the current gains costs, a better one earns nothing,
+            # so the stage's own criterion is minimised without handing a harder start to the next.
+            cost = cost + tc.handover_weight * j_ref * np.maximum(J2 / j2_ref - 1.0, 0.0)
+            cost = cost + np.where(finished & ~next_finished, tc.unfinished_penalty, 0.0)
+        else:
+            J2[:] = math.nan
+        return StageCosts(cost, J, overshoot, saturation, finished, duration, J2, next_finished)

@@ -62,7 +62,7 @@ def test_a_candidates_cost_does_not_depend_on_its_neighbours(config, reference):
     assert mixed.cost[1] == alone.cost[0]
     assert mixed.duration_s[1] == alone.duration_s[0]
     assert len({float(c) for c in mixed.cost}) == 3
-    assert ev.evaluations == 4
+    assert ev.evaluations == 1 + 1 + 3  # the current gains' reference, then the two calls
 
 
 def test_current_gains_finish_the_stage_like_the_reference_stroke(config, reference):
@@ -90,9 +90,10 @@ def test_a_stage_that_does_not_end_within_its_horizon_pays_the_unfinished_penalt
 @pytest.mark.parametrize("criterion", ["iae", "ise"])
 def test_criteria_and_penalties_follow_the_config(config, reference, criterion):
     g = np.array([_gains(config, "FA") * 0.5])
-    base = StageEvaluator(config, PlantConfig(), reference.entries["FA"]).evaluate(g)
+    alone = config.model_copy(update={"tuning": config.tuning.model_copy(update={"handover_weight": 0.0})})
+    base = StageEvaluator(alone, PlantConfig(), reference.entries["FA"]).evaluate(g)
     tuning = config.tuning.model_copy(update={"criterion": criterion, "overshoot_weight": 2.0,
-                                              "saturation_weight": 3.0})
+                                              "saturation_weight": 3.0, "handover_weight": 0.0})
     cfg2 = config.model_copy(update={"tuning": tuning})
     r = StageEvaluator(cfg2, PlantConfig(), reference.entries["FA"]).evaluate(g)
     assert r.criterion[0] != base.criterion[0]
@@ -120,3 +121,30 @@ def test_reference_stroke_reports_a_stage_that_faults(config):
     assert not ref.completed
     assert "FA" in ref.entries and "DT" not in ref.entries
     assert "DT" in ref.failure and Stage.FAULT.name in ref.failure
+
+
+def test_the_next_stage_counts_only_when_it_gets_worse(config, reference):
+    e = reference.entries["FA"]
+    ev = StageEvaluator(config, PlantConfig(), e)
+    assert ev.next_horizon_s == pytest.approx(config.tuning.horizon_factor * e.next_duration_s)
+    ref = ev.reference
+    assert ref.finished[0] and ref.next_finished[0] and ref.next_criterion[0] > 0.0
+    assert ref.cost[0] == ref.criterion[0]  # the current gains hand over as they do: no term
+    g = _gains(config, "FA")
+    r = ev.evaluate(np.array([g, g * 0.3, g * 3.0]))
+    assert r.cost[0] == ref.cost[0]
+    w = config.tuning.handover_weight
+    for i in (1, 2):
+        assert r.finished[i] and r.next_finished[i]
+        term = w * ref.criterion[0] * max(0.0, r.next_criterion[i] / ref.next_criterion[0] - 1.0)
+        assert r.cost[i] == pytest.approx(r.criterion[i] + term, rel=1e-12)
+    alone = config.model_copy(update={"tuning": config.tuning.model_copy(update={"handover_weight": 0.0})})
+    r0 = StageEvaluator(alone, PlantConfig(), e).evaluate(np.array([g * 0.3]))
+    assert r0.criterion[0] == r.criterion[1]  # the stage itself is judged the same way
+    assert np.isnan(r0.next_criterion[0]) and r0.cost[0] == r0.criterion[0]
+
+
+def test_fr_has_no_next_stage(config, reference):
+    ev = StageEvaluator(config, PlantConfig(), reference.entries["FR"])
+    assert ev.next_horizon_s is None and np.isnan(ev.reference.next_criterion[0])
+    assert ev.reference.row(0)["next_criterion"] is None
