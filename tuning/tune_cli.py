@@ -72,6 +72,12 @@ def _summary(report: dict, out: Path) -> str:
             f"{stage:<5} {g['Kp']:>12.6g} {g['Ki']:>12.6g} {g['Kd']:>10.6g}   {b:>14.6g} {a:>14.6g} {change:>8} "
             f"{r['generations']:>5} {r['evaluations']:>6}" + ("" if r["improved"] else "   (no improvement: kept)")
         )
+    for seed, row in report.get("stroke_check", {}).items():
+        parts = []
+        for stage, ba in row.items():
+            b, a = ba["before"], ba["after"]
+            parts.append(f"{stage} {(a / b - 1.0) * 100.0:+.1f} %" if b and a is not None else f"{stage} —")
+        lines.append(f"whole stroke, noise seed {seed}: {crit} input → tuned: " + ", ".join(parts))
     lines.append(f"wrote {out} in {report['seconds']:.1f} s ({report['workers']} process(es))")
     return "\n".join(lines)
 

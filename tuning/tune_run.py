@@ -36,7 +36,7 @@ from runtime.phased import STAGES
 from runtime.pid import PidGains
 from tuning.ga import GaOptions, minimize
 from tuning.tune_pool import EvaluatorPool, StageSpec
-from tuning.tune_sim import reference_stroke, stroke_until
+from tuning.tune_sim import reference_stroke, stroke_criteria, stroke_until
 
 __all__ = ["TuneError", "TuneOptions", "tune", "with_gains"]
 
@@ -130,8 +130,10 @@ def tune(
         ``config`` with the tuned gains (stages without improvement keep theirs).
     report : dict
         ``{"stages": {S: {"gains", "gains_before", "cost_before", "cost_after", "improved",
-        "generations", "evaluations", "stop_reason", "bounds", "before", "after", "history"}},
-        "seconds", "criterion", "seed", "population", "workers"}``.
+        "generations", "evaluations", "stop_reason", "bounds", "search_bounds", "before", "after",
+        "history", ...}}, "stroke_check": {seed: {S: {"before", "after"}}}, "seconds", "criterion",
+        "seed", "population", "workers", ...}``; ``stroke_check`` holds each stage's criterion in a
+        whole stroke with the input and with the tuned config, for the tuning seed and the next.
 
     Raises
     ------
@@ -242,8 +244,16 @@ def tune(
                 improved=improved,
                 generations=res.generations,
             )
+    # Out of the loop that tuned them: whole strokes with the input and with the tuned config, on
+    # the tuning noise and on the next seed's (which the GA never saw).
+    check = {}
+    for seed in (opt.seed, opt.seed + 1):
+        b = stroke_criteria(config, plant_config, noise_seed=seed, plc_config=plc_config)
+        a = stroke_criteria(current, plant_config, noise_seed=seed, plc_config=plc_config)
+        check[str(seed)] = {s: {"before": b[s], "after": a[s]} for s in STAGES}
     report = {
         "stages": stages_out,
+        "stroke_check": check,
         "seconds": time.perf_counter() - t_start,
         "criterion": tc.criterion,
         "seed": opt.seed,

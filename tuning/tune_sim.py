@@ -35,6 +35,7 @@ __all__ = [
     "StageEntry",
     "StageEvaluator",
     "reference_stroke",
+    "stroke_criteria",
     "stroke_until",
 ]
 
@@ -435,3 +436,29 @@ class StageEvaluator:
         else:
             J2[:] = math.nan
         return StageCosts(cost, J, overshoot, saturation, finished, duration, J2, next_finished)
+
+
+def stroke_criteria(
+    config: PressConfig,
+    plant_config: PlantConfig,
+    *,
+    noise_seed: int = 0,
+    plc_config: PlcConfig | None = None,
+) -> dict[str, float | None]:
+    """Each stage's criterion ``J`` (``[tuning] criterion``, no penalties) in one whole stroke with ``config``.
+
+    Unlike a tuning run's ``cost_before``/``cost_after`` (both from the same entry state), each
+    stage here starts from wherever the config's own earlier stages left the press: this is how
+    a config does over a stroke.  A stage the stroke does not complete is ``None``.
+    """
+    alone = config.model_copy(update={"tuning": config.tuning.model_copy(update={"handover_weight": 0.0})})
+    ref = reference_stroke(alone, plant_config, noise_seed=noise_seed, plc_config=plc_config)
+    out: dict[str, float | None] = {}
+    for stage in STAGES:
+        e = ref.entries.get(stage)
+        if e is None:
+            out[stage] = None
+            continue
+        ev = StageEvaluator(alone, plant_config, e, noise_seed=noise_seed, plc_config=plc_config)
+        out[stage] = float(ev.reference.criterion[0]) if ev.reference.finished[0] else None
+    return out

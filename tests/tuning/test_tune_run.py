@@ -77,3 +77,18 @@ def test_bad_options_are_refused():
         TuneOptions(stages=("XX",))
     with pytest.raises(ValueError, match="workers"):
         TuneOptions(workers=0)
+
+
+def test_stroke_check_compares_whole_strokes_on_the_tuning_noise_and_the_next(run_dt):
+    _, rep = run_dt
+    check = rep["stroke_check"]
+    assert set(check) == {"11", "12"}
+    for row in check.values():
+        assert set(row) == {"FA", "DT", "BL", "FR"}
+        assert row["FA"]["before"] == row["FA"]["after"]  # upstream of the tuned stage: the same stroke
+        assert all(v["before"] > 0 and v["after"] > 0 for v in row.values())
+    assert check["11"]["FA"]["before"] != check["12"]["FA"]["before"]  # another noise realisation
+    r = rep["stages"]["DT"]
+    if r["improved"]:
+        # DT from the same entry as in the tuning run: the check reproduces cost_after's criterion
+        assert check["11"]["DT"]["after"] == pytest.approx(r["after"]["criterion"], rel=1e-12)
