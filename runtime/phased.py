@@ -23,8 +23,11 @@ the plain phased PID.
 Stage switches happen at cycle boundaries (the stage machine hands over the
 active stage each cycle) and are bumpless:
 
-* same actuator (FA → DT, DT → FR, FR → FA): the new controller starts from
-  the last command of that actuator (the pressure feedback keeps its state);
+* same actuator and direction (FA → DT): the new controller starts from the
+  last command of that actuator (the pressure feedback keeps its state);
+* same actuator, reversed (DT → FR on a slug, FR → FA): the new controller
+  starts as after an actuator change (below) — the last command drove the
+  slide the other way, and on a slug it must not go on pressing;
 * actuator change (DT → BL, BL → FR) and start from rest: the new controller
   starts from its own feed-forward — integral zero, derivative primed on the
   current speed, so nothing of the old controller carries over and there is no
@@ -585,9 +588,11 @@ class PhasedController:
     def _pump_cycle(self, stage, ctl, target, speed, dt, ff, p_f, entering, same_actuator) -> float:
         fb = self._fb
         u_last = self.outputs.pump_rpm
+        reversal = same_actuator and (stage == "FR") != (self._stage == "FR")
         if entering:
             if same_actuator:
-                # continue from the last pump command; the pressure feedback keeps its state
+                # continue from the last pump command (a reversal restarts the PID, below); the pressure
+                # feedback keeps its state
                 self.preloading = False
             else:
                 self.preloading = self._pre_on and stage == "FA"
@@ -618,9 +623,11 @@ class PhasedController:
         else:
             pr = fb.update(p_f, target, dt) if fb is not None else 0.0
             if entering:
-                if same_actuator:
+                if same_actuator and not reversal:
                     ctl.reset(u_last - ff - pr, target, speed)
                 else:
+                    # from rest, an actuator change, or a reversal of the pump (DT → FR on a slug): the
+                    # last command drove the other way, nothing of it is carried over
                     self._hand_over(ctl, target, speed)
         self.pressure_rpm = pr
         return ctl.update(target, speed, dt, ff + pr)

@@ -11,7 +11,7 @@ deceleration at its end:
 * FR descends at −150 mm/s and, over the last 15 mm above ``bdc_m``, slows at
   constant deceleration to a creep speed, which it keeps below ``bdc_m`` until
   the stage machine sees the slide at rest on BDC.  SLUG_RETURN does the same,
-  slower.
+  slower, and ramps from standstill (the die must stop pressing the slug at once).
 
 The target is ``ramp(t)`` limited in magnitude by the deceleration envelope
 ``sqrt(v_end² + 2·a_d·d)`` (``d`` the distance still to go to the decel end)
@@ -56,7 +56,9 @@ class ProfileConfig(BaseModel):
     slug_return_speed_m_s: float = Field(
         -0.050, lt=0, ge=-0.3, description="SLUG_RETURN plateau (down); no faster than FR"
     )
-    slug_return_accel_m_s2: float = Field(1.0, gt=0, le=10, description="SLUG_RETURN ramp from the DT speed")
+    slug_return_accel_m_s2: float = Field(
+        1.0, gt=0, le=10, description="SLUG_RETURN ramp from standstill (not from DT's speed: stop pressing the slug)"
+    )
     slug_return_decel_m: float = Field(
         0.015, gt=0, le=0.05, description="SLUG_RETURN decelerates to the creep speed over this last distance"
     )
@@ -259,10 +261,12 @@ class SpeedProfile:
         self._segs[Stage.FR] = seg(
             c.fr_speed_m_s, c.fr_accel_m_s2, c.bl_speed_m_s, c.fr_decel_m, c.bdc_m, c.creep_speed_m_s
         )
+        # A slug return starts from standstill, not from DT's speed: the die must stop pressing on the
+        # slug at once (the first command after the slug is seen may not drive the slide up).
         self._segs[Stage.SLUG_RETURN] = seg(
             c.slug_return_speed_m_s,
             c.slug_return_accel_m_s2,
-            c.dt_speed_m_s,
+            0.0,
             c.slug_return_decel_m,
             c.bdc_m,
             c.creep_speed_m_s,

@@ -63,7 +63,7 @@ def test_first_command_after_a_start_is_slew_limited_around_the_feedforward():
     assert out.pump_rpm == pytest.approx(ctl.feedforward_for("FA", 0.05) + 50_000.0 * DT)
 
 
-def test_same_actuator_switches_keep_the_pump_command_continuous():
+def test_same_actuator_switches_keep_the_pump_command_continuous_unless_it_reverses():
     ctl = PhasedController(PhasedPidConfig())
     # FA with a persistent error so the integral and the derivative state are far from zero
     last = run(ctl, "FA", 0.15, [0.10 + 0.0001 * k for k in range(200)])
@@ -74,10 +74,14 @@ def test_same_actuator_switches_keep_the_pump_command_continuous():
     # and DT's own feedback acts from then on (the speed error is -10 mm/s: the pump slows down)
     nxt = ctl.update("DT", 0.02, 0.03, DT)
     assert nxt.pump_rpm < last[0]
-    # DT -> FR (slug: back to BDC) is also continuous
-    last = run(ctl, "DT", 0.02, [0.03] * 50)
-    out = ctl.update("FR", -0.05, 0.0, DT)
-    assert out.pump_rpm == pytest.approx(last[0], abs=1e-9)
+    # DT -> FR (slug: back to BDC) reverses the pump: it is not continued but restarted as after an
+    # actuator change (the premise of continuity changed: the DT command drove the slide onto the slug)
+    last = run(ctl, "DT", 0.02, [0.015] * 50)
+    assert last[0] > ctl.feedforward_for("DT", 0.02)  # DT's integral has pushed up
+    out = ctl.update("FR", 0.0, 0.02, DT)
+    kp = ctl.controllers["FR"].gains[0]
+    assert out.pump_rpm == pytest.approx(ctl.feedforward_for("FR", 0.0) + kp * (0.0 - 0.02), abs=1e-9)
+    assert out.pump_rpm < 0.0  # the first command of a slug return does not drive the slide up
 
 
 @pytest.mark.parametrize("handover", ["integral_zero", "bumpless"])
