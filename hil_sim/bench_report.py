@@ -385,6 +385,7 @@ def markdown(doc: dict[str, Any]) -> str:
         lines.append(
             f"* **{name}** ({c['description']}): {c['strokes']} of {b['strokes_requested']} strokes completed "
             f"({c['attempted']} attempted), {c['faults']} fault(s)"
+            + (f"; slide re-homed {c['rehomes']} time(s) after a fault left it above BDC" if c.get("rehomes") else "")
             + (f"; aborted: {c['aborted']}" if c["aborted"] else "")
         )
         for s in c["per_stroke"]:

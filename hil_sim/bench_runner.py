@@ -176,8 +176,11 @@ class _Operator:
         pulse_reset: Callable[[], None],
         max_run_s: float,
         on_attempt: Callable[[Attempt], None] | None = None,
+        first_number: int = 1,
     ) -> None:
         self.strokes = strokes
+        self.first_number = first_number
+        self.stranded = False
         self.set_inputs = set_inputs
         self.pulse_reset = pulse_reset
         self.max_run_s = max_run_s
@@ -216,7 +219,7 @@ class _Operator:
         stage = loop.machine.stage
         prev, self.prev = self.prev, stage
         if stage == Stage.FA and prev != Stage.FA:
-            self.current = Attempt(len(self.attempts) + 1, n)
+            self.current = Attempt(self.first_number + len(self.attempts), n)
         elif stage == Stage.IDLE and prev == Stage.FR:
             self._finish(loop, n + 1, "completed", "")
         if len(loop.stats.faults) > self._faults_seen:
@@ -234,11 +237,12 @@ class _Operator:
             if stage == Stage.IDLE and at_bdc:
                 self.state, self.low_cycles = "arming", 0
             elif t - self.t_fault > RECOVERY_S:
+                self.stranded = True
                 self._abort(
                     loop,
                     n,
                     f"after the fault the slide was not back at BDC within {RECOVERY_S:g} s "
-                    f"(stage {stage.name}, x = {inp.position_m * 1e3:.2f} mm); remaining strokes not run",
+                    f"(stage {stage.name}, x = {inp.position_m * 1e3:.2f} mm)",
                 )
             elif stage in (Stage.FAULT, Stage.HALT) and t - self.t_reset > 0.5:
                 self.pulse_reset()  # the first press may have come while the PLC still saw a fault
@@ -283,6 +287,116 @@ def _contact_position(plant_config: Any) -> float:
     return float(x)
 
 
+@dataclass
+class _Segment:
+    """One press session: a fresh plant at BDC, one loop, until N strokes, a stranded slide or the time cap."""
+
+    records: np.ndarray
+    true_x: np.ndarray
+    true_v: np.ndarray
+    attempts: list[Attempt]
+    stats: LoopStats
+    compute_s: np.ndarray
+    operator: _Operator
+    wall_s: float
+    truth_missing: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+SegmentFn = Callable[[int, int, float], _Segment]
+"""``segment(strokes, first_number, budget_s)``: run one session."""
+
+
+def _merge_stats(parts: list[LoopStats], offsets: list[float]) -> LoopStats:
+    out = LoopStats()
+    for st, off in zip(parts, offsets, strict=True):
+        out.cycles += st.cycles
+        out.late_cycles += st.late_cycles
+        out.strokes += st.strokes
+        out.transitions += st.transitions
+        out.reconnects += st.reconnects
+        out.faults.extend((t + off, code, cause) for t, code, cause in st.faults)
+    return out
+
+
+def _run_sessions(
+    controller: str,
+    mode: str,
+    cfg: PressConfig,
+    strokes: int,
+    max_run_s: float,
+    contact: float,
+    segment: SegmentFn,
+) -> ControllerRun:
+    """Run sessions until ``strokes`` attempts: a slide stranded above BDC after a fault is re-homed.
+
+    Re-homing is what the operator does by hand on the press (jog the slide
+    down): here it is a fresh plant at BDC (a new simulation, or a new soft-PLC
+    process) and a new loop, for the strokes still to run.  Sessions are joined
+    into one run: times continue, attempts keep their numbers, faults add up.
+    """
+    segs: list[_Segment] = []
+    attempted, used, rehomes = 0, 0.0, 0
+    aborted: str | None = None
+    while attempted < strokes:
+        budget = max_run_s - used
+        if budget <= 0.0:
+            aborted = f"run time cap of {max_run_s:g} s reached"
+            break
+        seg = segment(strokes - attempted, attempted + 1, budget)
+        segs.append(seg)
+        attempted += len(seg.attempts)
+        used += float(seg.records["t_s"][-1]) if len(seg.records) else budget
+        if seg.operator.stranded and attempted < strokes and rehomes < strokes:
+            rehomes += 1
+            continue
+        if attempted < strokes:
+            aborted = f"{seg.operator.aborted or 'the loop stopped'}; remaining strokes not run"
+        break
+    period = 1.0 / cfg.loop.rate_hz
+    offsets, t_off, base = [], 0.0, 0
+    records, attempts = [], []
+    for seg in segs:
+        offsets.append(t_off)
+        rec = seg.records.copy()
+        rec["t_s"] += t_off
+        records.append(rec)
+        for a in seg.attempts:
+            a.first += base
+            a.end += base
+            attempts.append(a)
+        base += len(rec)
+        if len(rec):
+            t_off = float(rec["t_s"][-1]) + period
+    extra: dict[str, Any] = {"rehomes": rehomes}
+    if mode == "realtime":
+        sp = [seg.extra["soft_plc"] for seg in segs]
+        worst = {}
+        for k in ("lag_median_s", "lag_p99_s", "max_lag_s", "drift_pct"):
+            vals = [d[k] for d in sp if d.get(k) is not None]
+            worst[k] = max(vals, key=abs) if vals else None
+        worst["runner_error"] = next((d["runner_error"] for d in sp if d.get("runner_error")), None)
+        extra["soft_plc"] = worst
+        extra["truth_dropped"] = sum(seg.extra["truth_dropped"] for seg in segs)
+        extra["operator_errors"] = [e for seg in segs for e in seg.extra["operator_errors"]]
+    return ControllerRun(
+        controller=controller,
+        mode=mode,
+        config=cfg,
+        records=np.concatenate(records) if records else np.zeros(0, dtype=segs[0].records.dtype),
+        true_position_m=np.concatenate([seg.true_x for seg in segs]),
+        true_speed_m_s=np.concatenate([seg.true_v for seg in segs]),
+        attempts=attempts,
+        stats=_merge_stats([seg.stats for seg in segs], offsets),
+        compute_s=np.concatenate([seg.compute_s for seg in segs]),
+        contact_position_m=contact,
+        wall_s=sum(seg.wall_s for seg in segs),
+        aborted=aborted,
+        truth_missing=sum(seg.truth_missing for seg in segs),
+        extra=extra,
+    )
+
+
 def run_lockstep(
     config: PressConfig,
     controller: str,
@@ -310,46 +424,49 @@ def run_lockstep(
         Called with each :class:`Attempt` as it ends (progress display).
     """
     from hil_sim.lockstep import LockstepSim
+    from hil_sim.plant import load_plant_config
 
     max_run_s = strokes * STROKE_CAP_S + 2.0
     cfg = _with_ring(controller_config(config, controller), max_run_s * config.loop.rate_hz)
-    sim = LockstepSim(plant, seed=seed)
-    sim.set_inputs(cycle_start=False)
-    contact = _contact_position(sim.plant_config)
-    cap = cfg.telemetry.ring_cycles
-    true_x = np.full(cap, np.nan)
-    true_v = np.full(cap, np.nan)
-    plant_obj = sim.plant
-    timer = _CycleTimer(sim.clock)
-    operator = _Operator(strokes, sim.set_inputs, sim.pulse_reset, max_run_s=max_run_s, on_attempt=on_attempt)
+    contact = _contact_position(load_plant_config(plant))
 
-    def observe(loop: ControlLoop) -> None:
-        t0 = time.thread_time()
-        i = loop.ring.cursor - 1
-        true_x[i] = plant_obj.x[0]
-        true_v[i] = plant_obj.v[0]
-        operator(loop)
-        timer.observer_s += time.thread_time() - t0
+    def segment(n_strokes: int, first_number: int, budget_s: float) -> _Segment:
+        sim = LockstepSim(plant, seed=seed)
+        sim.set_inputs(cycle_start=False)
+        cap = cfg.telemetry.ring_cycles
+        true_x = np.full(cap, np.nan)
+        true_v = np.full(cap, np.nan)
+        plant_obj = sim.plant
+        timer = _CycleTimer(sim.clock)
+        operator = _Operator(
+            n_strokes, sim.set_inputs, sim.pulse_reset, budget_s, on_attempt=on_attempt, first_number=first_number
+        )
 
-    loop = ControlLoop(cfg, sim.link, timer, observer=observe)
-    wall0 = time.perf_counter()
-    stats = loop.run(duration_s=max_run_s + 1.0)
-    wall = time.perf_counter() - wall0
-    n = loop.ring.cursor
-    return ControllerRun(
-        controller=controller,
-        mode="lockstep",
-        config=cfg,
-        records=loop.ring.buf[:n].copy(),
-        true_position_m=true_x[:n].copy(),
-        true_speed_m_s=true_v[:n].copy(),
-        attempts=_close(operator, n),
-        stats=stats,
-        compute_s=np.frombuffer(timer.samples, dtype=float).copy(),
-        contact_position_m=contact,
-        wall_s=wall,
-        aborted=operator.aborted,
-    )
+        def observe(loop: ControlLoop) -> None:
+            t0 = time.thread_time()
+            i = loop.ring.cursor - 1
+            true_x[i] = plant_obj.x[0]
+            true_v[i] = plant_obj.v[0]
+            operator(loop)
+            timer.observer_s += time.thread_time() - t0
+
+        loop = ControlLoop(cfg, sim.link, timer, observer=observe)
+        wall0 = time.perf_counter()
+        stats = loop.run(duration_s=budget_s + 1.0)
+        wall = time.perf_counter() - wall0
+        n = loop.ring.cursor
+        return _Segment(
+            records=loop.ring.buf[:n].copy(),
+            true_x=true_x[:n].copy(),
+            true_v=true_v[:n].copy(),
+            attempts=_close(operator, n),
+            stats=stats,
+            compute_s=np.frombuffer(timer.samples, dtype=float).copy(),
+            operator=operator,
+            wall_s=wall,
+        )
+
+    return _run_sessions(controller, "lockstep", cfg, strokes, max_run_s, contact, segment)
 
 
 def _close(operator: _Operator, n: int) -> list[Attempt]:
@@ -403,32 +520,50 @@ def run_realtime(
     """Run ``strokes`` strokes of ``controller`` against the soft-PLC in its own process, over S7.
 
     Same parameters as :func:`run_lockstep`.  The soft-PLC is started on a free
-    loopback port and stopped at the end; the loop paces itself on the wall
+    loopback port and stopped at the end (and started afresh to re-home the
+    slide after a fault left it above BDC); the loop paces itself on the wall
     clock, so this takes as long as the strokes do.
 
     Raises
     ------
     RuntimeError
-        The soft-PLC did not start (its log is in the message).
+        The soft-PLC did not start or wrote no truth (its log is in the message).
     """
-    from hil_sim.bench_serve import join_truth, load_truth, start_truth_plc
     from hil_sim.plant import load_plant_config
-    from runtime.clock import MonotonicClock
-    from runtime.s7link import S7Link
 
     max_run_s = strokes * STROKE_CAP_S + 2.0
     cfg = _with_ring(controller_config(config, controller), max_run_s * config.loop.rate_hz * 1.2)
     contact = _contact_position(load_plant_config(plant))
+
+    def segment(n_strokes: int, first_number: int, budget_s: float) -> _Segment:
+        return _realtime_segment(cfg, n_strokes, first_number, budget_s, plant, seed, on_attempt)
+
+    return _run_sessions(controller, "realtime", cfg, strokes, max_run_s, contact, segment)
+
+
+def _realtime_segment(
+    cfg: PressConfig,
+    strokes: int,
+    first_number: int,
+    budget_s: float,
+    plant: str | Path | None,
+    seed: int,
+    on_attempt: Callable[[Attempt], None] | None,
+) -> _Segment:
+    from hil_sim.bench_serve import join_truth, load_truth, start_truth_plc
+    from runtime.clock import MonotonicClock
+    from runtime.s7link import S7Link
+
     cap = cfg.telemetry.ring_cycles
     heartbeat = np.zeros(cap, dtype=np.int64)
     switch = sys.getswitchinterval()
     with tempfile.TemporaryDirectory(prefix="fbpress-bench-") as tmp:
         truth_path = Path(tmp) / "truth.npz"
-        proc = start_truth_plc(truth_path, plant=plant, seed=seed, capacity_s=max_run_s + 60.0)
+        proc = start_truth_plc(truth_path, plant=plant, seed=seed, capacity_s=budget_s + 60.0)
         actions = _Actions(proc)
         try:
             pc = cfg.plc.model_copy(update={"host": proc.host, "port": proc.port})
-            cfg = cfg.model_copy(update={"plc": pc})
+            seg_cfg = cfg.model_copy(update={"plc": pc})
             link = S7Link(
                 pc.host,
                 pc.port,
@@ -440,16 +575,21 @@ def run_realtime(
                 connect_timeout_s=pc.connect_timeout_s,
             )
             operator = _Operator(
-                strokes, actions.set_inputs, actions.pulse_reset, max_run_s=max_run_s, on_attempt=on_attempt
+                strokes,
+                actions.set_inputs,
+                actions.pulse_reset,
+                budget_s,
+                on_attempt=on_attempt,
+                first_number=first_number,
             )
 
             def observe(loop: ControlLoop) -> None:
                 heartbeat[loop.ring.cursor - 1] = loop.hw.state.plc_heartbeat
                 operator(loop)
 
-            loop = ControlLoop(cfg, link, MonotonicClock(), observer=observe)
+            loop = ControlLoop(seg_cfg, link, MonotonicClock(), observer=observe)
             wall0 = time.perf_counter()
-            stats = loop.run(duration_s=max_run_s + 1.0)
+            stats = loop.run(duration_s=budget_s + 1.0)
             wall = time.perf_counter() - wall0
         finally:
             sys.setswitchinterval(switch)  # the loop set the runtime's; the rest of this process wants its own
@@ -461,19 +601,15 @@ def run_realtime(
         truth = load_truth(truth_path)
     n = loop.ring.cursor
     x, v, missing = join_truth(heartbeat[:n], truth)
-    return ControllerRun(
-        controller=controller,
-        mode="realtime",
-        config=cfg,
+    return _Segment(
         records=loop.ring.buf[:n].copy(),
-        true_position_m=x,
-        true_speed_m_s=v,
+        true_x=x,
+        true_v=v,
         attempts=_close(operator, n),
         stats=stats,
         compute_s=stats.compute_s.copy(),
-        contact_position_m=contact,
+        operator=operator,
         wall_s=wall,
-        aborted=operator.aborted,
         truth_missing=missing,
         extra={
             "soft_plc": {

@@ -225,8 +225,16 @@ def test_a_faulted_stroke_is_counted_and_its_cut_window_not_measured(tmp_path):
     assert s["outcome"] == "fault" and "time limit" in s["cause"]
     assert s["not_measured"]["FA"] == "cut short by the fault"
     assert c["stages"]["FA"]["strokes_measured"] == 0 and c["stages"]["FA"]["rms_error_mm_s"] is None
-    if c["attempted"] < 2:  # the slide was left above BDC: the bench must say why it stopped
-        assert c["aborted"] and "BDC" in c["aborted"]
+    # every attempt faults in FA, far above BDC: the bench re-homes the slide (a fresh plant) and goes on
+    assert c["attempted"] == 2 and outcomes == ["fault", "fault"] and c["aborted"] is None
+    assert c["rehomes"] == 1
+    assert [s["stroke"] for s in c["per_stroke"]] == [1, 2]
+    t = [f["t_s"] for f in c["fault_log"]]
+    assert t == sorted(t)  # the sessions are joined on one time axis
+    for s in c["per_stroke"]:  # and each attempt's records are its own: FA entry to the fault
+        _, cols, stages = _read_csv(Path(s["trace"]))
+        assert stages[0] == "FA" and stages[-1] == "FAULT" and set(stages) == {"FA", "FAULT"}
+        assert cols["t_s"][-1] == pytest.approx(0.2, abs=0.01)
     assert doc["acceptance"]["met"] is None
     md = (tmp_path / "o" / "table9.md").read_text()
     assert "fault — stage time limit exceeded" in md
