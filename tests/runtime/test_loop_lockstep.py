@@ -158,11 +158,6 @@ def test_reset_and_a_new_cycle_start_are_both_needed_after_a_fault(tmp_path):
     assert h.until(lambda: h.stage == Stage.FA, max_s=0.5)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="DT->SLUG_RETURN reverses the pump but is handed over bumplessly (same actuator): the DT output "
-    "preloaded into the FR integral keeps the slide pressed on the slug. Fix in runtime/phased.py hand-over.",
-)
 def test_slug_in_dt_returns_to_bdc_and_halts(tmp_path):
     h = Harness(tmp_path, scenario="slug:thickness_m=0.003")
     assert h.until(lambda: h.stage == Stage.SLUG_RETURN, max_s=3.0), h.stage
