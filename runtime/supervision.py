@@ -36,7 +36,7 @@ class SupervisionConfig(BaseModel):
     pressure_min_Pa: float = Field(-2e5, description="lowest plausible gauge pressure")
     pressure_max_Pa: float = Field(400e5, description="highest plausible gauge pressure")
     overrun_cycles: int = Field(
-        3, ge=1, le=100,
+        10, ge=1, le=1000,
         description="this many consecutive deadlines missed (a cycle n periods late misses n) -> DEADLINE_OVERRUN",
     )
     stuck_cycles: int = Field(
