@@ -4,8 +4,11 @@ What it reports (issue 9, item 4):
 
 * strokes completed, cycles, late cycles (started more than one period after
   their deadline), faults (each with time, code and cause);
-* resident memory of this process (``VmRSS``) after warm-up and at the end,
-  and the growth in percent (the real-time mode adds the soft-PLC process's);
+* resident memory of this process (``VmRSS``) after warm-up (``_WARMUP_STROKES``
+  strokes and the telemetry ring written through twice, so every page of it is
+  resident), at every progress line and at the end of the run (before the
+  loop's shutdown), and the growth in percent (the real-time mode adds the
+  soft-PLC process's);
 * records: rows of completed strokes handed to the trace writer (expected)
   against rows written to disk and rows lost, strokes written against strokes
   completed, and a check of the newest trace files on disk.
@@ -102,9 +105,17 @@ def _config(args, data_dir: Path) -> PressConfig:
     return PressConfig.model_validate(d)
 
 
+def _warm(loop: ControlLoop) -> bool:
+    """Past warm-up: enough strokes, and the ring written through twice (all of it resident)."""
+    return loop.stats.strokes >= _WARMUP_STROKES and loop.ring.cursor >= 2 * loop.ring.capacity
+
+
 def _summary(loop: ControlLoop, counter: RecordCounter, data_dir: Path, rss: dict, wall_s: float, extra: dict) -> dict:
     st, w = loop.stats, loop.writer
     rss_growth = 100.0 * (rss["end_kib"] - rss["warm_kib"]) / rss["warm_kib"] if rss["warm_kib"] else None
+    if rss["samples_kib"]:
+        rss["samples_min_kib"], rss["samples_max_kib"] = min(rss["samples_kib"]), max(rss["samples_kib"])
+        rss["samples_kib"] = rss["samples_kib"][-10:]  # the last few; min/max cover them all
     return {
         **extra,
         "wall_s": round(wall_s, 1),
@@ -131,8 +142,10 @@ def _summary(loop: ControlLoop, counter: RecordCounter, data_dir: Path, rss: dic
     }
 
 
-def _progress(loop: ControlLoop, t0: float, note: str = "") -> None:
+def _progress(loop: ControlLoop, t0: float, note: str = "", samples: list | None = None) -> None:
     st = loop.stats
+    if samples is not None and _warm(loop):
+        samples.append(rss_kib())
     print(
         f"[soak] {time.perf_counter() - t0:8.1f} s  strokes {st.strokes:6d}  cycles {st.cycles:9d}  "
         f"late {st.late_cycles:5d}  faults {len(st.faults):3d}  rss {rss_kib() / 1024:7.1f} MiB {note}",
@@ -150,7 +163,7 @@ def soak_lockstep(args, data_dir: Path) -> dict:
     sim.set_inputs(cycle_start=False)
     loop = ControlLoop(cfg, sim.link, sim.clock)
     counter = RecordCounter(loop)
-    rss = {"start_kib": rss_kib(), "warm_kib": 0, "end_kib": 0}
+    rss = {"start_kib": rss_kib(), "warm_kib": 0, "end_kib": 0, "after_stop_kib": 0, "samples_kib": []}
     t0 = time.perf_counter()
     loop.start()
     try:
@@ -163,15 +176,16 @@ def soak_lockstep(args, data_dir: Path) -> dict:
             if loop.machine.stage in (Stage.FAULT, Stage.HALT):
                 _progress(loop, t0, f"FAULT {loop.machine.fault_code.name}: reset + new cycle_start")
                 _recover_lockstep(sim, loop)
-            if not rss["warm_kib"] and loop.stats.strokes >= _WARMUP_STROKES:
+            if not rss["warm_kib"] and _warm(loop):
                 rss["warm_kib"] = rss_kib()
             if loop.stats.strokes >= next_report:
-                _progress(loop, t0)
+                _progress(loop, t0, samples=rss["samples_kib"])
                 next_report += args.report_every
+        rss["end_kib"] = rss_kib()
     finally:
         loop.stop()
     wall = time.perf_counter() - t0
-    rss["end_kib"] = rss_kib()
+    rss["after_stop_kib"] = rss_kib()
     extra = {"mode": "lockstep", "seed": args.seed, "rate_hz": cfg.loop.rate_hz, "sim_s": round(sim.t, 1)}
     return _summary(loop, counter, data_dir, rss, wall, extra)
 
@@ -204,7 +218,7 @@ def soak_realtime(args, data_dir: Path) -> dict:
     link = S7Link(p.host, p.port, io_timeout_s=p.io_timeout_s, connect_timeout_s=p.connect_timeout_s)
     loop = ControlLoop(cfg, link, MonotonicClock())
     counter = RecordCounter(loop)
-    rss = {"start_kib": rss_kib(), "warm_kib": 0, "end_kib": 0}
+    rss = {"start_kib": rss_kib(), "warm_kib": 0, "end_kib": 0, "after_stop_kib": 0, "samples_kib": []}
     plc_rss = {"warm_kib": 0, "end_kib": 0}
     helper: threading.Thread | None = None
     t0 = time.perf_counter()
@@ -230,20 +244,21 @@ def soak_realtime(args, data_dir: Path) -> dict:
                 helper.start()
             elif recovering and helper is not None and not helper.is_alive() and stage not in (Stage.FAULT, Stage.HALT):
                 recovering = False
-            if not rss["warm_kib"] and loop.stats.strokes >= _WARMUP_STROKES:
+            if not rss["warm_kib"] and _warm(loop):
                 rss["warm_kib"] = rss_kib()
                 plc_rss["warm_kib"] = rss_kib(proc.proc.pid)
             if time.perf_counter() >= next_report:
-                _progress(loop, t0)
+                _progress(loop, t0, samples=rss["samples_kib"])
                 next_report += args.report_every_s
         plc_rss["end_kib"] = rss_kib(proc.proc.pid)
+        rss["end_kib"] = rss_kib()
     finally:
         loop.stop()
         if helper is not None:
             helper.join(5.0)
         plc_final = proc.stop()
     wall = time.perf_counter() - t0
-    rss["end_kib"] = rss_kib()
+    rss["after_stop_kib"] = rss_kib()
     plc = plc_final or {}
     extra = {
         "mode": "realtime",
