@@ -313,5 +313,8 @@ def stroke_metrics(
         if b - a < 2:
             out[key] = NOT_MEASURED
             continue
-        out[key] = response_metrics(t[a:b], v[a:b], profile.plateau(code), threshold=threshold, min_hold_s=min_hold_s)
+        ref = None if target_m_s is None else _as_1d("target_m_s", target_m_s, t.shape[0])[a:b]
+        out[key] = response_metrics(
+            t[a:b], v[a:b], profile.plateau(code), threshold=threshold, min_hold_s=min_hold_s, reference_m_s=ref
+        )
     return out

@@ -326,3 +326,17 @@ def test_rms_error_is_tracking_error_when_the_commanded_target_is_given():
     assert m_tracking.settling_s == m_plateau.settling_s
     off = response_metrics(t, ramp + 0.001, 0.15, reference_m_s=ramp)
     assert off.rms_error_mm_s == pytest.approx(1.0)
+
+
+def test_stroke_metrics_passes_the_commanded_target_to_the_rms():
+    """stroke_metrics with a target trace judges rms against it, per window."""
+    prof = SpeedProfile(ProfileConfig())
+    t = np.arange(0.0, 0.4, 0.002)
+    stage = np.full(t.shape, int(Stage.DT))
+    x = 0.050 + 0.02 * t
+    target = np.minimum(0.02 + 0.0 * t, 0.02)
+    v = target + 0.001
+    plateau = stroke_metrics(t, x, v, stage, prof)["DT"]
+    tracking = stroke_metrics(t, x, v, stage, prof, target_m_s=target - 0.001)["DT"]
+    assert plateau.rms_error_mm_s == pytest.approx(1.0)
+    assert tracking.rms_error_mm_s == pytest.approx(2.0)
