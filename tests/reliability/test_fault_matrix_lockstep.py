@@ -28,11 +28,7 @@ ISSUE_NAMES = [
     "overrun", "disk-full", "bad-reload", "sigterm", "sigkill",
 ]
 
-SLUG = (
-    "runtime/phased.py: DT -> SLUG_RETURN keeps the pump command bumpless (same actuator), so the DT's upward "
-    "command goes on for ~4-5 cycles (8-10 ms) after the slug is seen; a reversal should start from 0 rpm"
-)
-KNOWN: dict[str, dict[str, str]] = {"bound": {"slug": SLUG}}
+KNOWN: dict[str, dict[str, str]] = {}
 """check -> case -> why it fails today (strict xfail: the marker must go with the fix)."""
 
 
