@@ -80,7 +80,7 @@ def _run_de(pool, bounds, x0, popsize, maxiter, seed):
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--stages", default="FA,BL", help="comma-separated stages (default FA,BL)")
-    ap.add_argument("--seeds", type=int, default=3, help="seeds per method (default 3)")
+    ap.add_argument("--seeds", type=int, default=3, help="seeds per method (default 3; 0 = no comparison)")
     ap.add_argument("--population", type=int, default=32, help="GA population (default 32; DE popsize = this/3)")
     ap.add_argument("--generations", type=int, default=40, help="GA generations (default 40)")
     ap.add_argument("--workers", type=int, default=2, help="processes (default 2)")
@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         f"= {individuals * (maxiter + 1)} evaluations; seeds 0..{args.seeds - 1}; {args.workers} process(es)"
     )
     with EvaluatorPool(args.workers) as pool:
-        for stage in args.stages.split(","):
+        for stage in args.stages.split(",") if args.seeds > 0 else ():
             ref = reference_stroke(cfg, plant, stop_after=stroke_until(stage, cfg.tuning))
             pool.set_stage(StageSpec(cfg, plant, ref.entries[stage]))
             g = getattr(cfg.control, stage).gains
@@ -140,8 +140,12 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _throughput(cfg, plant, stage, population, repeats=5):
-    """Wall time of one generation (``population`` candidates around the current gains), 1 vs 2 processes."""
+def _throughput(cfg, plant, stage, population, repeats=15):
+    """Wall time of one generation (``population`` candidates around the current gains), 1 vs 2 processes.
+
+    Both pools live side by side and take turns generation by generation, so a change of the
+    machine's load during the measurement hits both alike.
+    """
     import os
 
     from tuning.tune_pool import EvaluatorPool, StageSpec
@@ -151,19 +155,22 @@ def _throughput(cfg, plant, stage, population, repeats=5):
     spec = StageSpec(cfg, plant, ref.entries[stage])
     g = getattr(cfg.control, stage).gains
     X = np.array([[g.Kp, g.Ki, g.Kd]]) * np.random.default_rng(0).uniform(0.5, 1.5, (population, 3))
-    med = {}
-    for workers in (1, 2):
-        with EvaluatorPool(workers) as pool:
+    times: dict[int, list[float]] = {1: [], 2: []}
+    with EvaluatorPool(1) as one, EvaluatorPool(2) as two:
+        pools = {1: one, 2: two}
+        for pool in pools.values():
             pool.set_stage(spec)
             sim_s = float(pool.evaluate(X).duration_s.sum())  # also warms every process up
-            times = []
-            for _ in range(repeats):
+        for _ in range(repeats):
+            for workers, pool in pools.items():
                 t = time.perf_counter()
                 pool.evaluate(X)
-                times.append(time.perf_counter() - t)
-        med[workers] = float(np.median(times))
-        print(f"\n{stage}, {population} candidates, {workers} process(es): median {med[workers] * 1e3:.0f} ms per "
-              f"generation over {repeats}, {sim_s / med[workers]:.1f} candidate-stage-seconds per wall second")
+                times[workers].append(time.perf_counter() - t)
+    med = {w: float(np.median(ts)) for w, ts in times.items()}
+    for w in (1, 2):
+        print(f"\n{stage}, {population} candidates, {w} process(es): median {med[w] * 1e3:.0f} ms per generation "
+              f"over {repeats} (p90 {np.percentile(times[w], 90) * 1e3:.0f} ms), "
+              f"{sim_s / med[w]:.1f} candidate-stage-seconds per wall second")
     print(f"speed-up 2 vs 1 process: {med[1] / med[2]:.2f}x (load average {os.getloadavg()[0]:.2f} on "
           f"{os.cpu_count()} CPUs)")
 

@@ -122,6 +122,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         generations=args.generations,
         seed=args.seed,
         workers=args.workers,
+        stroke_check=not args.no_stroke_check,
     )
     bar = _Progress(enabled=not args.no_progress and sys.stderr.isatty())
     try:
@@ -175,6 +176,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--workers", type=_positive, default=2, metavar="N", help="processes evaluating a generation (default 2)"
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--no-stroke-check",
+        action="store_true",
+        help="skip the closing whole-stroke comparison of the input and the tuned config",
+    )
     p.add_argument(
         "--log-level", default="warning", choices=("debug", "info", "warning", "error"), help="log level on stderr"
     )

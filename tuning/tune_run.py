@@ -49,7 +49,11 @@ class TuneError(RuntimeError):
 
 @dataclass(frozen=True)
 class TuneOptions:
-    """What to tune and with what budget (None: the config's ``[tuning]`` value)."""
+    """What to tune and with what budget (None: the config's ``[tuning]`` value).
+
+    ``stroke_check``: finish with whole strokes of the input and the tuned config (the report's
+    ``stroke_check``).
+    """
 
     stages: tuple[str, ...] = STAGES
     population: int | None = None
@@ -57,6 +61,7 @@ class TuneOptions:
     stall_generations: int | None = None
     seed: int = 0
     workers: int = 2
+    stroke_check: bool = True
 
     def __post_init__(self) -> None:
         unknown = [s for s in self.stages if s not in STAGES]
@@ -247,7 +252,7 @@ def tune(
     # Out of the loop that tuned them: whole strokes with the input and with the tuned config, on
     # the tuning noise and on the next seed's (which the GA never saw).
     check = {}
-    for seed in (opt.seed, opt.seed + 1):
+    for seed in (opt.seed, opt.seed + 1) if opt.stroke_check else ():
         b = stroke_criteria(config, plant_config, noise_seed=seed, plc_config=plc_config)
         a = stroke_criteria(current, plant_config, noise_seed=seed, plc_config=plc_config)
         check[str(seed)] = {s: {"before": b[s], "after": a[s]} for s in STAGES}

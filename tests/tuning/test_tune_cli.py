@@ -24,7 +24,7 @@ Ki = 300000.0
 Kd = 0.0
 """
 
-_TINY = ["--population", "4", "--generations", "1", "--workers", "1", "--no-progress"]
+_TINY = ["--population", "4", "--generations", "1", "--workers", "1", "--no-progress", "--no-stroke-check"]
 
 
 def test_tune_writes_a_config_that_differs_only_in_the_gains_and_reloads(tmp_path, capsys):
@@ -111,7 +111,7 @@ def test_progress_bar_shows_the_best_cost_per_generation(tmp_path, monkeypatch, 
     import sys
 
     monkeypatch.setattr(sys, "stderr", _Tty(sys.stderr))
-    args = ["--population", "4", "--generations", "2", "--workers", "1"]
+    args = ["--population", "4", "--generations", "2", "--workers", "1", "--no-stroke-check"]
     assert main(["tune", "--stage", "DT", "--out", str(tmp_path / "o.toml"), *args]) == 0
     err = capsys.readouterr().err
     assert "tune DT" in err and "2/2" in err and "best " in err

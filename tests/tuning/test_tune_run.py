@@ -20,14 +20,16 @@ def run_dt():
 
 
 def test_same_seed_gives_the_same_gains(run_dt):
-    again = tune(PressConfig(), PlantConfig(), TuneOptions(stages=("DT",), seed=11, workers=1, **_SMALL))
+    again = tune(PressConfig(), PlantConfig(),
+                 TuneOptions(stages=("DT",), seed=11, workers=1, stroke_check=False, **_SMALL))
     assert again[1]["stages"]["DT"]["gains"] == run_dt[1]["stages"]["DT"]["gains"]
     assert again[1]["stages"]["DT"]["history"] == run_dt[1]["stages"]["DT"]["history"]
     assert again[0] == run_dt[0]
 
 
 def test_another_seed_searches_elsewhere(run_dt):
-    other = tune(PressConfig(), PlantConfig(), TuneOptions(stages=("DT",), seed=12, workers=1, **_SMALL))
+    other = tune(PressConfig(), PlantConfig(),
+                 TuneOptions(stages=("DT",), seed=12, workers=1, stroke_check=False, **_SMALL))
     h_a = [h["best_gains"] for h in run_dt[1]["stages"]["DT"]["history"]]
     h_b = [h["best_gains"] for h in other[1]["stages"]["DT"]["history"]]
     assert h_a != h_b
@@ -69,7 +71,7 @@ def test_a_stage_the_current_gains_never_reach_is_a_clear_error():
     limits = cfg.stages.time_limit_s.model_copy(update={"dt_s": 0.05})
     cfg = cfg.model_copy(update={"stages": cfg.stages.model_copy(update={"time_limit_s": limits})})
     with pytest.raises(TuneError, match=r"BL: the stroke with the current gains does not complete BL .*DT"):
-        tune(cfg, PlantConfig(), TuneOptions(stages=("BL",), workers=1, **_SMALL))
+        tune(cfg, PlantConfig(), TuneOptions(stages=("BL",), workers=1, stroke_check=False, **_SMALL))
 
 
 def test_bad_options_are_refused():
