@@ -51,9 +51,12 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 __all__ = [
     "INPUTS",
     "OUTPUTS",
+    "PAPER_BL_GAINS",
     "PAPER_CENTRES",
+    "PAPER_FRACTIONS",
     "PAPER_RULES",
     "PAPER_TERMS",
+    "DeltaScaling",
     "FuzzyConfig",
     "FuzzyConfigError",
     "GainLimits",
@@ -168,17 +171,104 @@ class Quantisation(BaseModel):
 
     ``e`` is the speed error ``setpoint − measurement`` in m/s; ``ec`` is its time derivative de/dt in
     m/s² (not the per-cycle change, so the factors do not depend on the loop rate; see
-    ``FuzzyConfig.ec_source``).  The defaults put
-    the universe edge (e = ±0.6, ec = ±0.3) at an error of ±10 mm/s (the whole BL speed target) and an
-    error change of ±0.1 m/s² (10 mm/s within 0.1 s, the contact dip of the plant model).
+    ``FuzzyConfig.ec_source``).  The defaults come from the BL error range of the lockstep plant
+    (docs/fuzzy.md): the universe edge e = ±0.6 is an error of ±10 mm/s — the contact dip to ≈ 0
+    and a source switch's doubling of the 10 mm/s plateau; the breakthrough (×5) is clipped — and
+    ec = ±0.3 is ±1 m/s², the slope of the contact dip (20 → 0 mm/s in ≈ 20 ms) and of a
+    source-switch jump (8 → 17 mm/s in ≈ 15 ms), the 99th percentile of |de/dt| before breakthrough.
     """
 
     model_config = ConfigDict(extra="forbid")
 
-    e_per_m_s: float = Field(60.0, gt=0.0, allow_inf_nan=False, description="Universe units of e per m/s of error.")
-    ec_per_m_s2: float = Field(
-        3.0, gt=0.0, allow_inf_nan=False, description="Universe units of ec per m/s² of error change."
+    e_per_m_s: float = Field(
+        60.0, gt=0.0, allow_inf_nan=False, description="Universe units of e per m/s of error (edge 0.6 at 10 mm/s)."
     )
+    ec_per_m_s2: float = Field(
+        0.3,
+        gt=0.0,
+        allow_inf_nan=False,
+        description="Universe units of ec per m/s² of error change (edge 0.3 at 1 m/s²).",
+    )
+
+
+# Table 4's BL row (paper gain units): the base gains the paper's ΔK universes (Table 5) adapt.
+PAPER_BL_GAINS: tuple[float, float, float] = (1770.90, 0.016, 49.83)
+
+# The paper's proportions: ΔK at the edge of its universe over the base gain (60/1770.9, 0.006/0.016, 6/49.83).
+PAPER_FRACTIONS: tuple[float, float, float] = (
+    PAPER_CENTRES["dkp"][-1] / PAPER_BL_GAINS[0],
+    PAPER_CENTRES["dki"][-1] / PAPER_BL_GAINS[1],
+    PAPER_CENTRES["dkd"][-1] / PAPER_BL_GAINS[2],
+)
+
+
+class DeltaScaling(BaseModel):
+    """How the rule base's ΔK outputs (in their universes' units) become SI gain changes.
+
+    ``mode = "relative"`` (the default) keeps the paper's proportions against whatever base gains
+    the BL PID runs with: ``ΔK_SI = K0_SI · fraction · ΔK / edge``, with ``edge`` the largest
+    |centre| of the ΔK universe.  With the paper's universes and fractions this is
+    ``K0_SI · ΔK_paper / K0_paper`` for Table 4's BL gains (1770.9, 0.016, 49.83), i.e. ΔKp may move
+    Kp by ±3.4 % of itself, ΔKi Ki by ±37.5 %, ΔKd Kd by ±12 % (the centroid reaches 8/9 of that).
+    A base gain of 0 stays 0 (a PI stays a PI).  ``mode = "absolute"`` multiplies ΔK by
+    ``si_per_paper_unit``, the factor the phased PID applies to Table 4 (YB1: 0.4 mA per percent).
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    mode: Literal["relative", "absolute"] = Field(
+        "relative",
+        description="'relative': ΔK_SI = K0_SI · <gain>_fraction · ΔK / (universe edge); "
+        "'absolute': ΔK_SI = si_per_paper_unit · ΔK.",
+    )
+    Kp_fraction: float = Field(
+        PAPER_FRACTIONS[0],
+        ge=0.0,
+        allow_inf_nan=False,
+        description="relative: ΔKp at its universe edge as a fraction of Kp0 (paper: 60 on 1770.9); 0 = Kp fixed",
+    )
+    Ki_fraction: float = Field(
+        PAPER_FRACTIONS[1],
+        ge=0.0,
+        allow_inf_nan=False,
+        description="relative: ΔKi at its universe edge as a fraction of Ki0 (paper: 0.006 on 0.016); 0 = Ki fixed",
+    )
+    Kd_fraction: float = Field(
+        PAPER_FRACTIONS[2],
+        ge=0.0,
+        allow_inf_nan=False,
+        description="relative: ΔKd at its universe edge as a fraction of Kd0 (paper: 6 on 49.83); 0 = Kd fixed",
+    )
+    si_per_paper_unit: float = Field(
+        0.4,
+        gt=0.0,
+        allow_inf_nan=False,
+        description="absolute: SI gain per paper gain unit (YB1: 40 mA / 100 %, as the phased PID's Table 4)",
+    )
+
+    def factors(self, base: Sequence[float], universes: Universes) -> tuple[float, float, float]:
+        """SI gain change per universe unit of ΔKp, ΔKi, ΔKd.
+
+        Parameters
+        ----------
+        base : sequence of 3 float
+            The BL PID's base gains (Kp0, Ki0, Kd0), SI.
+        universes : Universes
+            The ΔK universes (their edges are the reference of the fractions).
+
+        Returns
+        -------
+        tuple of float
+            ``(s_p, s_i, s_d)`` with ``ΔK_SI = s · ΔK``.
+        """
+        if self.mode == "absolute":
+            return (self.si_per_paper_unit,) * 3
+        fr = (self.Kp_fraction, self.Ki_fraction, self.Kd_fraction)
+        out = []
+        for k0, f, name in zip(base, fr, OUTPUTS, strict=True):
+            c = getattr(universes, name)
+            out.append(k0 * f / max(abs(c[0]), abs(c[-1])))
+        return (out[0], out[1], out[2])
 
 
 class GainLimits(BaseModel):
@@ -217,10 +307,10 @@ class GainLimits(BaseModel):
 class FuzzyConfig(BaseModel):
     """The fuzzy-adaptive PID of the BL stage: rule base, scaling and gain limits.
 
-    The paper's tables are the defaults.  ΔK outputs are in the paper's gain units (percent of
-    actuator full scale per m/s of error, per m, per m/s²) and become SI gains through
-    ``si_per_paper_unit`` — the same factor the phased PID applies to the paper's Table 4 (for YB1,
-    40 mA full scale: 0.4 mA per percent).
+    The paper's tables are the defaults.  ΔK outputs are in the paper's gain units and become SI
+    gain changes through :class:`DeltaScaling`: by default relative to the base gains the BL PID
+    actually runs with, in the paper's proportions (ΔKp ±3.4 %, ΔKi ±37.5 %, ΔKd ±12 % of the base
+    gain at the universe edge).
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -240,11 +330,8 @@ class FuzzyConfig(BaseModel):
         allow_inf_nan=False,
         description="Time constant (s) of the first-order low-pass on de/dt; 0 = raw difference quotient.",
     )
-    si_per_paper_unit: float = Field(
-        0.4,
-        gt=0.0,
-        allow_inf_nan=False,
-        description="SI gain per paper gain unit for ΔK (YB1: 40 mA / 100 %), as for the phased PID's Table 4.",
+    scaling: DeltaScaling = Field(
+        default_factory=DeltaScaling, description="ΔK (universe units) → SI gain changes, relative to the base gains."
     )
     gain_limits: GainLimits = Field(default_factory=GainLimits, description="Bounds on the adapted SI gains.")
 

@@ -14,9 +14,11 @@ bumpless hand-over are the PID's own; this class adds only the gain schedule:
    and then updates with the real error;
 2. quantisation onto the universes: ``e_u = e·e_per_m_s``, ``ec_u = ec·ec_per_m_s2`` (the
    evaluator clips them to the universe edges);
-3. ``(ΔKp, ΔKi, ΔKd)`` in paper gain units from the exact evaluator, times ``si_per_paper_unit``
-   (YB1: 0.4 mA per percent of full scale), added to the base gains and bounded by
-   ``gain_limits`` (lower bounds ≥ 0, so a gain never changes sign);
+3. ``(ΔKp, ΔKi, ΔKd)`` in the universes' units from the exact evaluator, scaled to SI by
+   :class:`runtime.fuzzy.DeltaScaling` — by default relative to the base gains this PID runs
+   with, in the paper's proportions (``K = K0·(1 + fraction·ΔK/edge)``: ΔKp ±3.4 %, ΔKi ±37.5 %,
+   ΔKd ±12 % of K0 at the universe edge; a zero base gain stays zero) — added to the base gains and
+   bounded by ``gain_limits`` (lower bounds ≥ 0, so a gain never changes sign);
 4. one :meth:`Pid.update` with those gains.  The PID integrates Ki·e, so a change of ΔKi changes
    the slope of the integral term, never its value.
 """
@@ -45,7 +47,8 @@ class FuzzyPid:
     pid : PidConfig
         The BL PID: base gains Kp0, Ki0, Kd0 (SI), derivative filter, limits, slew, anti-windup.
     fuzzy : FuzzyConfig
-        Rule base, quantisation factors, ec filter, SI scaling of ΔK and gain limits.
+        Rule base, quantisation factors, ec filter, scaling of ΔK (relative to the base gains by
+        default) and gain limits.
 
     Attributes
     ----------
@@ -56,6 +59,8 @@ class FuzzyPid:
         The (Kp, Ki, Kd) used in the last update (SI).
     delta_gains : tuple of float
         The last (ΔKp, ΔKi, ΔKd) from the rule base, in SI, before the gain limits.
+    delta_per_unit : tuple of float
+        SI gain change per universe unit of ΔKp, ΔKi, ΔKd (fixed at construction).
     e_universe, ec_universe : float
         The last quantised inputs (before clipping to the universes).
     ec_m_s2 : float
@@ -94,10 +99,15 @@ class FuzzyPid:
         self._k_ec = fuzzy.quantisation.ec_per_m_s2
         self._tf = fuzzy.ec_filter_s
         self._ec_from_error = fuzzy.ec_source == "error"
-        self._si = fuzzy.si_per_paper_unit
+        self._si = fuzzy.scaling.factors(self._base, fuzzy.universes)
         self._lo = fuzzy.gain_limits.lower()
         self._hi = fuzzy.gain_limits.upper()
         self.reset()
+
+    @property
+    def delta_per_unit(self) -> tuple[float, float, float]:
+        """SI gain change per universe unit of ΔKp, ΔKi, ΔKd (from :class:`runtime.fuzzy.DeltaScaling`)."""
+        return self._si
 
     @property
     def output(self) -> float:
@@ -111,10 +121,10 @@ class FuzzyPid:
 
     def _schedule(self, e_u: float, ec_u: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
         dkp, dki, dkd = self._evaluate(e_u, ec_u)
-        si = self._si
-        dkp *= si
+        sp, si, sd = self._si
+        dkp *= sp
         dki *= si
-        dkd *= si
+        dkd *= sd
         b0, b1, b2 = self._base
         lo0, lo1, lo2 = self._lo
         hi0, hi1, hi2 = self._hi
@@ -202,4 +212,4 @@ class FuzzyPid:
         return u
 
     def __repr__(self) -> str:
-        return f"FuzzyPid(base={self._base!r}, si_per_paper_unit={self._si!r}, pid={self.pid!r})"
+        return f"FuzzyPid(base={self._base!r}, delta_per_unit={self._si!r}, pid={self.pid!r})"

@@ -322,7 +322,7 @@ def config_to_toml(config: FuzzyConfig, section: str = "fuzzy") -> str:
             lines.append(f"{name} = {_toml_value(v)}")
 
     scalars(config)
-    for sub in ("universes", "quantisation", "gain_limits"):
+    for sub in ("universes", "quantisation", "scaling", "gain_limits"):
         lines += ["", f"[{section}.{sub}]"]
         scalars(getattr(config, sub))
     lines += ["", f"[{section}.rules]", f"# {config.rules.__doc__.splitlines()[0].strip()}"]

@@ -156,6 +156,30 @@ def test_defaults_are_the_paper():
     assert cfg.rules.dkp == PAPER_RULES["dkp"]
 
 
+def test_relative_scaling_is_the_papers_proportion_of_the_base_gains():
+    sc = FuzzyConfig().scaling
+    u = FuzzyConfig().universes
+    assert sc.mode == "relative"
+    # ΔK at the universe edge over Table 4's BL gain: 60/1770.9, 0.006/0.016, 6/49.83
+    assert (sc.Kp_fraction, sc.Ki_fraction, sc.Kd_fraction) == pytest.approx((0.033881, 0.375, 0.120409), rel=1e-4)
+    # on Table 4's BL gains in SI (× 0.4 mA) the relative scaling is the absolute 0.4 mA per paper unit
+    table4_si = (1770.90 * 0.4, 0.016 * 0.4, 49.83 * 0.4)
+    assert sc.factors(table4_si, u) == pytest.approx((0.4, 0.4, 0.4), rel=1e-12)
+    # on other base gains it keeps the proportions: ΔKp at the edge (60) is 3.39 % of Kp0, whatever Kp0
+    f = sc.factors((80.0, 35000.0, 0.0), u)
+    assert f[0] * 60.0 / 80.0 == pytest.approx(sc.Kp_fraction)
+    assert f[1] * 0.006 / 35000.0 == pytest.approx(sc.Ki_fraction)
+    assert f[2] == 0.0  # a zero base gain is never adapted
+    # a wider universe does not widen the range: the fraction is of the universe's edge
+    wide = FuzzyConfig(universes={"dkp": [-600.0, -400.0, -200.0, 0.0, 200.0, 400.0, 600.0]}).universes
+    assert sc.factors((80.0, 1.0, 1.0), wide)[0] * 600.0 == pytest.approx(f[0] * 60.0)
+
+
+def test_absolute_scaling_ignores_the_base_gains():
+    sc = FuzzyConfig(scaling={"mode": "absolute", "si_per_paper_unit": 0.25}).scaling
+    assert sc.factors((80.0, 35000.0, 0.0), FuzzyConfig().universes) == (0.25, 0.25, 0.25)
+
+
 @pytest.mark.parametrize(
     ("data", "fragment"),
     [
@@ -170,6 +194,11 @@ def test_defaults_are_the_paper():
         ({"gain_limits": {"Kp_min": 5.0, "Kp_max": 1.0}}, "Kp_max = 1.0 is below Kp_min = 5.0"),
         ({"terms": ["NB", "NB", "NS", "ZE", "PS", "PM", "PB"]}, "terms[1] = 'NB' appears twice"),
         ({"ec_filter": 0.01}, "ec_filter"),
+        ({"scaling": {"Ki_fraction": -0.1}}, "scaling.Ki_fraction"),
+        ({"scaling": {"mode": "percent"}}, "scaling.mode"),
+        ({"scaling": {"si_per_paper_unit": 0.0}}, "scaling.si_per_paper_unit"),
+        # moved into [fuzzy.scaling]: an old top-level key is refused, not silently ignored
+        ({"si_per_paper_unit": 0.4}, "fuzzy.si_per_paper_unit"),
     ],
 )
 def test_bad_config_names_the_key(data, fragment):
@@ -182,9 +211,10 @@ def test_bad_config_names_the_key(data, fragment):
 
 def test_load_from_toml_section(tmp_path):
     p = tmp_path / "press.toml"
-    p.write_text("[bl.fuzzy]\nsi_per_paper_unit = 0.25\n[bl.fuzzy.quantisation]\ne_per_m_s = 30.0\n")
+    p.write_text("[bl.fuzzy.scaling]\nKi_fraction = 0.25\n[bl.fuzzy.quantisation]\ne_per_m_s = 30.0\n")
     cfg = load_fuzzy_config(p, section="bl.fuzzy")
-    assert cfg.si_per_paper_unit == 0.25 and cfg.quantisation.e_per_m_s == 30.0
+    assert cfg.scaling.Ki_fraction == 0.25 and cfg.quantisation.e_per_m_s == 30.0
+    assert cfg.scaling.Kp_fraction == FuzzyConfig().scaling.Kp_fraction  # the rest of the table keeps its defaults
     assert cfg.rules == FuzzyConfig().rules
 
 

@@ -85,7 +85,12 @@ def test_show_round_trips(tmp_path, capsys):
     text = capsys.readouterr().out
     p = _write(tmp_path / "f.toml", text)
     assert load_fuzzy_config(p) == FuzzyConfig()
-    custom = FuzzyConfig(ec_source="error", gain_limits={"Kp_max": 900.0}, quantisation={"e_per_m_s": 1e-5})
+    custom = FuzzyConfig(
+        ec_source="error",
+        gain_limits={"Kp_max": 900.0},
+        quantisation={"e_per_m_s": 1e-5},
+        scaling={"mode": "absolute", "Ki_fraction": 0.1, "si_per_paper_unit": 0.25},
+    )
     p2 = _write(tmp_path / "g.toml", config_to_toml(custom, section="bl.fuzzy"))
     assert load_fuzzy_config(p2, section="bl.fuzzy") == custom
 
