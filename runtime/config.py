@@ -41,6 +41,15 @@ class PlcConfig(BaseModel):
         description="bound on each read/write (socket timeout; python-snap7's own knobs do nothing)",
     )
     connect_timeout_s: float = Field(1.0, ge=0.01, le=30.0, description="bound on TCP connect + S7 handshake")
+    sample_clock: Literal["plc_heartbeat", "pc"] = Field(
+        "plc_heartbeat",
+        description="time base of the position samples for the speed estimate: 'plc_heartbeat' = heartbeat steps x "
+        "heartbeat_period_s (the PLC samples the position and counts the heartbeat in one cyclic interrupt, so PC "
+        "and network jitter do not enter the speed); 'pc' = the PC's own cycle clock",
+    )
+    heartbeat_period_s: float = Field(
+        0.001, ge=1e-4, le=0.1, description="period of the PLC's cyclic interrupt that counts plc_heartbeat"
+    )
     reconnect_initial_s: float = Field(0.05, ge=0.001, le=10.0, description="first reconnect back-off")
     reconnect_max_s: float = Field(1.0, ge=0.001, le=60.0, description="longest reconnect back-off (doubling)")
 

@@ -241,12 +241,14 @@ class ControlLoop:
                 fault = FaultCode.LINK_PROTOCOL
             io_s += clock.now() - t_io
 
-        # 2. estimate (only on fresh data, over the time since the last sample it took)
+        # 2. estimate (only on a fresh sample, over the time since the last one it took)
         speed = self.estimator.speed_m_s
-        dt_sample = t_start - self._last_sample_t
-        if link_ok and dt_sample > 0 and math.isfinite(state.position_m):
-            speed = self.estimator.update(state.position_m, dt_sample)
-            self._last_sample_t = t_start
+        if link_ok and math.isfinite(state.position_m):
+            dt_sample = self._sample_interval(t_start, state.plc_heartbeat)
+            if dt_sample > 0.0:
+                speed = self.estimator.update(state.position_m, dt_sample)
+                self._last_sample_t = t_start
+                self._last_sample_hb = state.plc_heartbeat
 
         # 3. supervise
         if link_ok and not fault:
@@ -311,8 +313,29 @@ class ControlLoop:
         if self.observer is not None:
             self.observer(self)
 
+    def _sample_interval(self, t_start: float, heartbeat: int) -> float:
+        """Time between this position sample and the last one the estimator took.
+
+        On the PLC's clock when configured (heartbeat steps × its period), so
+        that network and PC jitter do not turn into speed noise; 0 when the
+        PLC has not sampled since (same heartbeat).  Falls back to the PC's
+        clock when the heartbeat step is implausible (first sample, restart).
+        """
+        dt_pc = t_start - self._last_sample_t
+        p = self.cfg.plc
+        if p.sample_clock != "plc_heartbeat" or self._last_sample_hb is None:
+            return dt_pc
+        steps = ((heartbeat - self._last_sample_hb + 0x80000000) & 0xFFFFFFFF) - 0x80000000
+        if steps == 0:
+            return 0.0
+        dt_hb = steps * p.heartbeat_period_s
+        if steps < 0 or not (0.25 * dt_pc <= dt_hb <= 4.0 * dt_pc + 4.0 * self.period):
+            return dt_pc
+        return dt_hb
+
     # ------------------------------------------------------------------
     _target = 0.0
+    _last_sample_hb: int | None = None
     _stroke_done: tuple[int, int] | None = None
     _connect_thread: threading.Thread | None = None
     _connect_error: BaseException | None = None
@@ -397,6 +420,7 @@ class ControlLoop:
             if math.isfinite(state.position_m):
                 self.estimator.reset(state.position_m)
                 self._last_sample_t = self.clock.now()
+                self._last_sample_hb = state.plc_heartbeat
         except LinkError as exc:
             self.link.close()
             self.log.warning("plc_first_exchange_failed", error=str(exc))

@@ -16,6 +16,7 @@ import collections
 import contextlib
 import os
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -223,7 +224,12 @@ class StrokeWriter:
         # Write-then-rename: a reader (or a crash) never sees half a trace.
         with open(tmp, "w", encoding="ascii") as f:
             f.write(",".join(names) + "\n")
-            np.savetxt(f, np.column_stack([rec[n].astype("f8") for n in names]), delimiter=",", fmt="%.9g")
+            table = np.column_stack([rec[n].astype("f8") for n in names])
+            # Formatting is pure Python holding the GIL: write in slices and
+            # yield between them, so the control loop is not held up.
+            for i in range(0, len(table), 256):
+                np.savetxt(f, table[i : i + 256], delimiter=",", fmt="%.9g")
+                time.sleep(0.0005)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
