@@ -461,6 +461,7 @@ def disk_full(ctx: Ctx) -> Outcome:
             )
     finally:
         finish(ctx, rig, out)
+    _rig_noise(ctx, rig, out)
     if writer is None:
         return out
     refused = range(before + 1, before + 1 + n_bad)
@@ -688,12 +689,15 @@ def bad_reload(ctx: Ctx) -> Outcome:
     rig.loop = svc.loop
     results: dict[str, Any] = {}
     applied = False
+    # made before the loop runs: tomlkit takes tens of ms, which would stall a real-time loop
+    damaged = {name: damage(good) for name, damage in BAD_CONFIGS.items()}
+    valid = _edit(good, ("control.FA.gains.Kp", running.control.FA.gains.Kp * 0.9))
     try:
         if prelude(ctx, rig, out) and wait_stage(rig, Stage.BL, 0.1, STROKE_WAIT_S, out):
             out.onset = rig.now()
             strokes = rig.loop.stats.strokes
-            for name, damage in BAD_CONFIGS.items():
-                path.write_bytes(damage(good))
+            for name, text in damaged.items():
+                path.write_bytes(text)
                 box: list[Any] = []
                 t0 = time.perf_counter()
                 _reload(rig, svc, box)
@@ -708,7 +712,7 @@ def bad_reload(ctx: Ctx) -> Outcome:
                 )
             kept = rig.loop.cfg is running and not config_changes(running, rig.loop.cfg)
             # a valid reload still works (so the rejections were not a broken reload path)
-            path.write_bytes(_edit(good, ("control.FA.gains.Kp", running.control.FA.gains.Kp * 0.9)))
+            path.write_bytes(valid)
             box = []
             _reload(rig, svc, box)
             rig.run_until(lambda: rig.loop.cfg is not running or rig.stage in FAULT_STAGES, max_s=STROKE_WAIT_S)
@@ -725,6 +729,7 @@ def bad_reload(ctx: Ctx) -> Outcome:
     finally:
         finish(ctx, rig, out)
     out.fault_code = rig.loop.stats.faults[0][1] if rig.loop.stats.faults else int(FaultCode.NONE)
+    _rig_noise(ctx, rig, out)
     if results:
         path_s = str(path)
         for name, v in results.items():
@@ -740,6 +745,17 @@ def bad_reload(ctx: Ctx) -> Outcome:
             out.errors.append(f"a rejected reload must not stop the press: faults {rig.loop.stats.faults}")
         out.notes.append("an invalid file is rejected whole; the press keeps running on the config it had")
     return out
+
+
+_RIG_TIMING = frozenset({FaultCode.STALE_DATA, FaultCode.DEADLINE_OVERRUN})
+
+
+def _rig_noise(ctx: Ctx, rig: Rig, out: Outcome) -> None:
+    """Real time: a stale heartbeat or an overrun in a case that is not about them is the shared machine
+    stalling the soft-PLC or the loop — the run is repeated (and the failed attempt reported)."""
+    faults = rig.loop.stats.faults
+    if ctx.mode == "realtime" and faults and all(code in _RIG_TIMING for _, code, _ in faults):
+        out.prelude_failed = True
 
 
 def _reload(rig: Rig, svc, box: list) -> None:

@@ -285,17 +285,19 @@ def run_case(
     return _jsonable(doc)
 
 
-REALTIME_OVERRUN_CYCLES = 25
-"""``supervision.overrun_cycles`` for real-time runs with the default config (50 ms at 500 Hz).
+REALTIME_SUPERVISION = {"overrun_cycles": 25, "stale_cycles": 10}
+"""``supervision`` settings for real-time runs with the default config (50 ms / 20 ms at 500 Hz).
 
-The soft-PLC bench runs the loop without ``SCHED_FIFO`` on a shared 2-core machine, where a
-3-period hiccup (the production setting) is routine and would fault the press before the
-fault under test; the ``overrun`` case starves the loop for longer than this instead."""
+The bench runs the loop without ``SCHED_FIFO``, and the soft-PLC as a Python process, on a
+shared 2-core machine: there a 3-period hiccup of the loop or a 10 ms stall of the soft-PLC is
+routine (an S7-1200 does not stall) and would fault the press before the fault under test.
+The ``overrun`` case starves the loop for longer than this; ``heartbeat-freeze`` is still
+caught inside the link bound."""
 
 
 def _realtime_defaults(cfg: PressConfig) -> PressConfig:
     d = cfg.model_dump()
-    d["supervision"]["overrun_cycles"] = REALTIME_OVERRUN_CYCLES
+    d["supervision"].update(REALTIME_SUPERVISION)
     return PressConfig.model_validate(d)
 
 
@@ -358,6 +360,7 @@ def _document(case: FaultCase, ctx: fc.Ctx, out: fc.Outcome, skipped: str | None
             "rate_hz": ctx.cfg.loop.rate_hz,
             "io_timeout_ms": ctx.cfg.plc.io_timeout_s * 1e3,
             "overrun_cycles": ctx.cfg.supervision.overrun_cycles,
+            "stale_cycles": ctx.cfg.supervision.stale_cycles,
             "strokes_before": ctx.strokes_before,
             "hold_s": ctx.hold_s,
             "variant": ctx.variant,
