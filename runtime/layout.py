@@ -71,7 +71,10 @@ PLC_TO_PC = Block(
     db=10,
     size=24,
     fields=(
-        Field("plc_heartbeat", 0, "DINT", doc="+1 every PLC scan; wraps"),
+        Field(
+            "plc_heartbeat", 0, "DINT",
+            doc="+1 per PLC cyclic interrupt (plc.heartbeat_period_s), which also samples the position; wraps",
+        ),
         Field("slide_position_mm", 4, "REAL", unit="mm", doc="BTL7 slide position, up from BDC"),
         Field("main_pressure_bar", 8, "REAL", unit="bar", doc="main cylinder pressure (gauge)"),
         Field("fast_pressure_bar", 12, "REAL", unit="bar", doc="fast cylinder pressure (gauge)"),
