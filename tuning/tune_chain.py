@@ -94,6 +94,10 @@ class RuntimeChain:
 
     def __init__(self, config: PressConfig) -> None:
         self.period = 1.0 / config.loop.rate_hz
+        self._sample_clock = config.plc.sample_clock
+        self._hb_period = config.plc.heartbeat_period_s
+        self._last_sample_t = 0.0
+        self._last_sample_hb = 0
         self.estimator = VelocityEstimator(config.estimator)
         self.supervisor = Supervisor(config.supervision)
         self.machine = StageMachine(config.stages)
@@ -160,8 +164,12 @@ class RuntimeChain:
             # of its first cycle: that cycle's sample is not new to it.
             self._started = True
             self.estimator.reset(position_m)
+            self._last_sample_t, self._last_sample_hb = t_s, heartbeat
         elif math.isfinite(position_m):
-            speed = self.estimator.update(position_m, dt)
+            dt_sample = self._sample_interval(t_s, heartbeat)
+            if dt_sample > 0.0:
+                speed = self.estimator.update(position_m, dt_sample)
+                self._last_sample_t, self._last_sample_hb = t_s, heartbeat
         fault = self.supervisor.check_data(st, speed, self._last_target, dt)
         inp = self.inputs
         inp.t_s = t_s
@@ -178,6 +186,20 @@ class RuntimeChain:
         self.fault = fault
         self.speed_m_s = speed
         return res.stage
+
+    def _sample_interval(self, t_s: float, heartbeat: int) -> float:
+        # As ControlLoop._sample_interval: heartbeat steps × the PLC's period when configured
+        # (0 = no new sample), the PC cycle clock when the step is implausible.
+        dt_pc = t_s - self._last_sample_t
+        if self._sample_clock != "plc_heartbeat":
+            return dt_pc
+        steps = ((heartbeat - self._last_sample_hb + 0x80000000) & 0xFFFFFFFF) - 0x80000000
+        if steps == 0:
+            return 0.0
+        dt_hb = steps * self._hb_period
+        if steps < 0 or not (0.25 * dt_pc <= dt_hb <= 4.0 * dt_pc + 4.0 * self.period):
+            return dt_pc
+        return dt_hb
 
     def act(self) -> None:
         """Step 5: the phased controller toward the profile's target, or the safe output."""

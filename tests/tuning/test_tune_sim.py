@@ -30,7 +30,14 @@ def _gains(config, stage):
     return np.array([g.Kp, g.Ki, g.Kd])
 
 
-def test_reference_stroke_is_the_control_loop_on_the_lockstep_soft_plc(config, reference):
+@pytest.mark.parametrize("heartbeat_period_s", [None, 0.0015])
+def test_reference_stroke_is_the_control_loop_on_the_lockstep_soft_plc(config, reference, heartbeat_period_s):
+    if heartbeat_period_s is not None:
+        # A configured PLC period that is not the soft-PLC's: the loop's speed then runs on a wrong
+        # sample interval, and the chain must do exactly the same.
+        plc = config.plc.model_copy(update={"heartbeat_period_s": heartbeat_period_s})
+        config = config.model_copy(update={"plc": plc})
+        reference = reference_stroke(config, PlantConfig(), noise_seed=0, trace=True)
     sim = LockstepSim(seed=0)
     sim.set_inputs(cycle_start=False)
     loop = ControlLoop(config, sim.link, sim.clock)
