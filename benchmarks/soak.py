@@ -203,16 +203,51 @@ def _recover_lockstep(sim, loop: ControlLoop) -> None:
     sim.set_inputs(cycle_start=True)
 
 
+class _SoftPlc:
+    """The soft-PLC process of a real-time soak; replaced by a cold-started one when the slide must go back to BDC."""
+
+    def __init__(self, args) -> None:
+        self.args = args
+        self.finals: list[dict] = []
+        self.proc = self._start(port=0)
+        self.host, self.port = self.proc.host, self.proc.port
+
+    def _start(self, port: int):
+        from hil_sim.realtime import SoftPlcProcess
+
+        proc = SoftPlcProcess.start("--seed", str(self.args.seed), "--log-level", "warning", port=port)
+        if self.args.fifo:
+            _fifo_threads(proc.proc.pid, max(1, self.args.fifo - 10))
+        return proc
+
+    def respawn(self) -> None:
+        self.finals.append(self.proc.stop() or {})
+        self.proc = self._start(port=self.port)
+
+    def stop(self) -> None:
+        self.finals.append(self.proc.stop() or {})
+
+
+def _fifo_threads(pid: int, prio: int) -> None:
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(prio))
+
+
 def soak_realtime(args, data_dir: Path) -> dict:
-    """``args.duration`` seconds against ``fbpress sim serve`` over S7 on the wall clock."""
-    from hil_sim.realtime import SoftPlcProcess
+    """``args.duration`` seconds against ``fbpress sim serve`` over S7 on the wall clock.
+
+    A fault mid-stroke leaves the slide up, and the soft-PLC has no manual mode to bring it down:
+    the recovery then replaces the soft-PLC by a cold-started one (plant at rest on BDC), as an
+    operator would jog the slide down, before the reset and the new cycle_start edge.
+    """
     from runtime.clock import MonotonicClock
     from runtime.s7link import S7Link
 
-    proc = SoftPlcProcess.start("--seed", str(args.seed), "--log-level", "warning")
+    plc = _SoftPlc(args)
     cfg = _config(args, data_dir)
     d = cfg.model_dump()
-    d["plc"].update(host=proc.host, port=proc.port)
+    d["plc"].update(host=plc.host, port=plc.port)
     cfg = PressConfig.model_validate(d)
     p = cfg.plc
     link = S7Link(p.host, p.port, io_timeout_s=p.io_timeout_s, connect_timeout_s=p.connect_timeout_s)
@@ -221,11 +256,15 @@ def soak_realtime(args, data_dir: Path) -> dict:
     rss = {"start_kib": rss_kib(), "warm_kib": 0, "end_kib": 0, "after_stop_kib": 0, "samples_kib": []}
     plc_rss = {"warm_kib": 0, "end_kib": 0}
     helper: threading.Thread | None = None
+    recoveries = {"resets": 0, "plc_respawns": 0}
+    bdc_start = cfg.stages.bdc_m + cfg.stages.bdc_hysteresis_m
     t0 = time.perf_counter()
-    plc_final = None
     try:
-        proc.set_inputs(cycle_start=False)
+        plc.proc.set_inputs(cycle_start=False)
         loop.start()
+        if args.fifo:
+            # this (the loop's) thread only: the writer thread, started in start(), stays SCHED_OTHER
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.fifo))
         t_end = loop.clock.now() + args.duration
         next_report = time.perf_counter() + args.report_every_s
         armed = False
@@ -233,54 +272,66 @@ def soak_realtime(args, data_dir: Path) -> dict:
         while loop.clock.now() < t_end:
             loop.tick()
             if not armed and loop.stats.cycles > 50:
-                proc.set_inputs(cycle_start=True)  # one blocking call, before any stroke
+                plc.proc.set_inputs(cycle_start=True)  # one blocking call, before any stroke
                 armed = True
             stage = loop.machine.stage
             if stage in (Stage.FAULT, Stage.HALT) and not recovering:
-                _progress(loop, t0, f"FAULT {loop.machine.fault_code.name}: reset + new cycle_start")
+                respawn = loop.inputs.position_m > bdc_start
+                _progress(loop, t0, f"FAULT {loop.machine.fault_code.name}: {'new soft-PLC, ' if respawn else ''}"
+                          "reset + new cycle_start")
                 recovering = True
+                recoveries["resets"] += 1
+                recoveries["plc_respawns"] += int(respawn)
                 # Operator actions over the control pipe run beside the loop, never inside a cycle.
-                helper = threading.Thread(target=_recover_realtime, args=(proc,), daemon=True)
+                helper = threading.Thread(target=_recover_realtime, args=(plc, respawn), daemon=True)
                 helper.start()
             elif recovering and helper is not None and not helper.is_alive() and stage not in (Stage.FAULT, Stage.HALT):
                 recovering = False
             if not rss["warm_kib"] and _warm(loop):
                 rss["warm_kib"] = rss_kib()
-                plc_rss["warm_kib"] = rss_kib(proc.proc.pid)
+                plc_rss["warm_kib"] = rss_kib(plc.proc.proc.pid)
             if time.perf_counter() >= next_report:
                 _progress(loop, t0, samples=rss["samples_kib"])
                 next_report += args.report_every_s
-        plc_rss["end_kib"] = rss_kib(proc.proc.pid)
+        plc_rss["end_kib"] = rss_kib(plc.proc.proc.pid)
         rss["end_kib"] = rss_kib()
     finally:
         loop.stop()
         if helper is not None:
-            helper.join(5.0)
-        plc_final = proc.stop()
+            helper.join(30.0)
+        plc.stop()
     wall = time.perf_counter() - t0
     rss["after_stop_kib"] = rss_kib()
-    plc = plc_final or {}
+    lags = [f.get("max_lag_s") for f in plc.finals if f.get("max_lag_s") is not None]
     extra = {
         "mode": "realtime",
         "seed": args.seed,
         "rate_hz": cfg.loop.rate_hz,
         "duration_s": args.duration,
+        "sched_fifo": args.fifo or None,
+        "supervision": {"overrun_cycles": cfg.supervision.overrun_cycles, "stale_cycles": cfg.supervision.stale_cycles},
+        "recoveries": recoveries,
         "soft_plc": {
+            "processes": len(plc.finals),
             "rss_kib": plc_rss,
-            **{k: plc.get(k) for k in ("drift_pct", "max_lag_s", "lag_p99_s", "pc_watchdog_tripped", "runner_error")},
+            "max_lag_s": max(lags) if lags else None,
+            "last": {k: (plc.finals[-1] if plc.finals else {}).get(k)
+                     for k in ("drift_pct", "max_lag_s", "lag_p99_s", "runner_error")},
         },
     }
     return _summary(loop, counter, data_dir, rss, wall, extra)
 
 
-def _recover_realtime(proc) -> None:
+def _recover_realtime(plc: _SoftPlc, respawn: bool) -> None:
     with contextlib.suppress(RuntimeError):
-        proc.clear()
-        proc.pulse_reset(0.05)
+        if respawn:
+            plc.respawn()  # the loop reconnects by itself (back-off), in FAULT LINK_DOWN
+            time.sleep(1.5)
+        plc.proc.clear()
+        plc.proc.set_inputs(cycle_start=False)
+        plc.proc.pulse_reset(0.05)
         time.sleep(0.3)
-        proc.set_inputs(cycle_start=False)
-        time.sleep(0.05)
-        proc.set_inputs(cycle_start=True)
+        plc.proc.set_inputs(cycle_start=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -293,6 +344,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data-dir", default=None, help="trace directory (default: a temporary one, removed)")
     ap.add_argument("--report-every", type=int, default=500, help="lockstep: progress line every N strokes")
     ap.add_argument("--report-every-s", type=float, default=60.0, help="realtime: progress line every S seconds")
+    ap.add_argument(
+        "--fifo", type=int, default=0, metavar="PRIO",
+        help="realtime: run the loop thread at SCHED_FIFO PRIO (as the systemd unit does) and the soft-PLC's "
+        "threads at PRIO-10 (needs root or CAP_SYS_NICE; default 0: off)",
+    )
     ap.add_argument("--json", action="store_true", help="one-line JSON (default: indented)")
     args = ap.parse_args(argv)
     logs.configure("console", "warning")
