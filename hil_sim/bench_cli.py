@@ -24,11 +24,36 @@ def _strokes(text: str) -> int:
     return n
 
 
+def _cmd_fault(args: argparse.Namespace) -> int:
+    """``fbpress bench --fault NAME``: one case of the fault matrix (``hil_sim.fault_matrix``)."""
+    from hil_sim.fault_matrix import CASES, format_table, run_case
+
+    case = CASES.get(args.fault)
+    if case is None:
+        print(f"fbpress bench: unknown fault case {args.fault!r}; known: {', '.join(CASES)}", file=sys.stderr)
+        return 2
+    mode = "realtime" if args.realtime else "lockstep"
+    if mode not in case.modes:
+        print(f"fbpress bench: fault case {args.fault!r} runs only in {', '.join(case.modes)}", file=sys.stderr)
+        return 2
+    doc = run_case(args.fault, mode=mode, seed=args.seed, config=args.config)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"fault-{args.fault}-{mode}.json"
+    path.write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    if args.json:
+        print(json.dumps(doc, indent=1, allow_nan=False))
+    print(format_table([doc]), file=sys.stderr if args.json else sys.stdout)
+    return 0 if doc.get("passed") else 1
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from runtime import logs
 
     # The runtime logs every stage transition at info; the bench's output is its table.
     logs.configure("console", args.log_level, stream=sys.stderr)
+    if args.fault:
+        return _cmd_fault(args)
 
     from hil_sim.bench import BenchError, BenchOptions, run_bench
     from hil_sim.bench_report import summary
@@ -88,4 +113,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-plots", action="store_true", help="skip the PNGs")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--log-level", default="warning", help="runtime log level on stderr (default warning)")
+    p.add_argument(
+        "--fault",
+        metavar="NAME",
+        help="run one case of the fault matrix instead (plc-kill, sensor-nan, estop-BL, ...; docs/reliability.md) "
+        "and report fault, detected_after_ms, safe_after_ms, fault_code, resumed_without_reset, records_lost",
+    )
     p.set_defaults(func=_cmd_bench)
