@@ -277,8 +277,9 @@ class ActuatorConfig(BaseModel):
 class PhasedPidConfig(BaseModel):
     """One PID per stage, the actuator model and the pressure terms.
 
-    Defaults: PI gains tuned on the plant (FA/DT/FR 5000 rpm/(m/s), 3·10⁵ rpm/m;
-    BL 500 mA/(m/s), 5·10⁴ mA/m; no derivative), derivative filter 10 ms,
+    Defaults: PI gains tuned on the plant (FA 2500 rpm/(m/s), 5·10⁵ rpm/m; DT 2500,
+    2·10⁵; FR 1600, 4·10⁵; BL 80 mA/(m/s), 3.5·10⁴ mA/m; no derivative — see
+    ``_DEFAULT_GAINS``), derivative filter 10 ms,
     back-calculation anti-windup with Tt = Ti, output limits ±2500 rpm (P1) and
     0..40 mA (YB1), slew limits 50 000 rpm/s (P1) and 1333 mA/s (YB1: the spool
     opens 0 → 100 % in 30 ms); pressure feedback, FA pre-load and BL compression
