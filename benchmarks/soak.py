@@ -269,6 +269,7 @@ def soak_realtime(args, data_dir: Path) -> dict:
         next_report = time.perf_counter() + args.report_every_s
         armed = False
         recovering = False
+        helper_done = 0.0
         while loop.clock.now() < t_end:
             loop.tick()
             if not armed and loop.stats.cycles > 50:
@@ -285,8 +286,14 @@ def soak_realtime(args, data_dir: Path) -> dict:
                 # Operator actions over the control pipe run beside the loop, never inside a cycle.
                 helper = threading.Thread(target=_recover_realtime, args=(plc, respawn), daemon=True)
                 helper.start()
-            elif recovering and helper is not None and not helper.is_alive() and stage not in (Stage.FAULT, Stage.HALT):
-                recovering = False
+            elif recovering and helper is not None and not helper.is_alive():
+                if not helper_done:
+                    helper_done = time.perf_counter()
+                # still in FAULT 3 s after the operator's actions: the reset was missed (the link was
+                # down at that moment, say), so try again
+                if stage not in (Stage.FAULT, Stage.HALT) or time.perf_counter() - helper_done > 3.0:
+                    recovering = False
+                    helper_done = 0.0
             if not rss["warm_kib"] and _warm(loop):
                 rss["warm_kib"] = rss_kib()
                 plc_rss["warm_kib"] = rss_kib(plc.proc.proc.pid)
