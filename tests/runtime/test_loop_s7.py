@@ -136,6 +136,6 @@ def test_restarted_plc_is_reconnected_within_2s_and_motion_waits_for_the_plc(sof
         _ticks_for(loop, 0.05)
         proc.set_inputs(cycle_start=True)
         _ticks_for(loop, 0.2)
-        assert loop.machine.stage in (Stage.FA, Stage.DT)
+        assert loop.machine.stage in (Stage.FA, Stage.DT), loop.stats.faults
     finally:
         loop.stop()
