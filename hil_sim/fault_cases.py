@@ -594,7 +594,8 @@ def _starve_realtime(rig: RealtimeRig, stall_s: float, out: Outcome) -> tuple[Ca
         os.sched_setaffinity(0, own)
 
     box: list[Any] = []
-    rig.beside(lambda: box.append(CpuLoad(loop_cpu, bursts=1, burst_s=stall_s, gap_s=0.1)))
+    prio = rig.fifo + 10 if rig.fifo else 10  # above the loop's own, or it would not be starved
+    rig.beside(lambda: box.append(CpuLoad(loop_cpu, bursts=1, burst_s=stall_s, gap_s=0.1, fifo_priority=prio)))
     load = box[0]
     end = time.monotonic() + load.max_s + 0.5
     while load.proc.poll() is None and time.monotonic() < end:

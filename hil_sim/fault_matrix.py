@@ -295,6 +295,14 @@ The ``overrun`` case starves the loop for longer than this; ``heartbeat-freeze``
 caught inside the link bound."""
 
 
+def _fifo(ctx: fc.Ctx) -> int | None:
+    if ctx.mode != "realtime":
+        return None
+    from hil_sim.fault_rig import FIFO_PRIORITY, may_use_fifo
+
+    return FIFO_PRIORITY if may_use_fifo() else None
+
+
 def _realtime_defaults(cfg: PressConfig) -> PressConfig:
     d = cfg.model_dump()
     d["supervision"].update(REALTIME_SUPERVISION)
@@ -359,6 +367,7 @@ def _document(case: FaultCase, ctx: fc.Ctx, out: fc.Outcome, skipped: str | None
             "seed": ctx.seed,
             "rate_hz": ctx.cfg.loop.rate_hz,
             "io_timeout_ms": ctx.cfg.plc.io_timeout_s * 1e3,
+            "loop_sched_fifo": _fifo(ctx),
             "overrun_cycles": ctx.cfg.supervision.overrun_cycles,
             "stale_cycles": ctx.cfg.supervision.stale_cycles,
             "strokes_before": ctx.strokes_before,

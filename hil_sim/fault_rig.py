@@ -23,7 +23,9 @@ the block reached the PLC.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -188,9 +190,13 @@ class Rig:
         self.set_inputs(cycle_start=False)
         self.loop.start()
         self.started = True
+        self._after_loop_start()
         self.tick(5)
         if arm:
             self.set_inputs(cycle_start=True)
+
+    def _after_loop_start(self) -> None:
+        """Hook: the loop is connected, its writer thread running."""
 
     def new_cycle_start(self) -> None:
         """The operator's new ``cycle_start`` edge (off for a few cycles, then on)."""
@@ -350,6 +356,39 @@ class LockstepRig(Rig):
 # --------------------------------------------------------------------------
 # real time
 # --------------------------------------------------------------------------
+FIFO_PRIORITY = 50
+"""``SCHED_FIFO`` priority of the real-time rig's loop thread (when allowed)."""
+
+
+def may_use_fifo() -> bool:
+    """Whether this process may put a thread on ``SCHED_FIFO`` (root or CAP_SYS_NICE); leaves the caller as it was."""
+    try:
+        policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        os.sched_setscheduler(0, policy, param)
+        return True
+    except (OSError, AttributeError):
+        return False
+
+
+def normal_policy() -> None:
+    """The calling thread back on the default policy (no-op if it already is)."""
+    with contextlib.suppress(OSError, AttributeError):
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+def set_fifo_threads(pid: int, prio: int) -> None:
+    """Every thread of process ``pid`` on ``SCHED_FIFO`` at ``prio`` (threads it starts later inherit it)."""
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return
+    for tid in tids:
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(prio))
+
+
 def _parse_log(text: str) -> list[dict]:
     events = []
     for line in text.splitlines():
@@ -384,14 +423,22 @@ class RealtimeRig(Rig):
         Soft-PLC noise seed.
     serve_args : sequence of str
         Extra ``fbpress sim serve`` options.
+    fifo : int or None or "auto"
+        ``SCHED_FIFO`` priority for the loop's thread while the loop runs (the soft-PLC's threads
+        get 10 less), as the systemd unit runs the service; ``"auto"``: 50 if this process may,
+        else none.  Helper threads beside the loop run at the normal policy.
     """
 
     mode = "realtime"
 
-    def __init__(self, cfg: PressConfig, *, seed: int = 0, serve_args: tuple[str, ...] = ()) -> None:
+    def __init__(
+        self, cfg: PressConfig, *, seed: int = 0, serve_args: tuple[str, ...] = (), fifo: int | str | None = "auto"
+    ) -> None:
         from hil_sim.realtime import SoftPlcProcess
         from runtime.clock import MonotonicClock
         from runtime.s7link import S7Link
+
+        self.fifo = (FIFO_PRIORITY if may_use_fifo() else None) if fifo == "auto" else fifo
 
         self._serve_args = ("--seed", str(seed), "--log-format", "json", *serve_args)
         proc = SoftPlcProcess.start(*self._serve_args)
@@ -419,6 +466,16 @@ class RealtimeRig(Rig):
         """The soft-PLC process now serving."""
         return self.children[-1].proc
 
+    def _after_loop_start(self) -> None:
+        if self.fifo:
+            # this (the loop's) thread only: the writer thread, started by loop.start(), stays as it was
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.fifo))
+            self._fifo_children()
+
+    def _fifo_children(self) -> None:
+        if self.fifo:
+            set_fifo_threads(self.proc.proc.pid, max(1, self.fifo - 10))
+
     def new_loop(self, cfg: PressConfig | None = None) -> ControlLoop:
         """A fresh loop on the same soft-PLC (a restarted service), recorded by the same trace."""
         return ControlLoop(cfg or self.cfg, self._make_link(), self._clock, observer=self.trace)
@@ -439,6 +496,7 @@ class RealtimeRig(Rig):
         """Run ``fn`` in a helper thread while the loop keeps cycling; with ``wait``, tick until it is done."""
 
         def work() -> None:
+            normal_policy()  # a helper (and what it starts: threads, processes) never inherits the FIFO
             try:
                 fn(*args, **kw)
             except BaseException as exc:  # reported by check_helpers, never lost
@@ -494,6 +552,7 @@ class RealtimeRig(Rig):
             self.children.append(_Child(SoftPlcProcess.start(*self._serve_args, host=self.host, port=self.port)))
 
         self.beside(spawn, max_s=60.0)
+        self._fifo_children()
 
     # -- PLC-side truth (from the soft-PLC logs, after close) ---------------------
     def _mono(self, stamp: str) -> float:
@@ -535,6 +594,7 @@ class RealtimeRig(Rig):
         try:
             self.loop.stop()
         finally:
+            normal_policy()
             self.final_block = self.read_plc_block() if self.proc.proc.poll() is None else None
             for th in self._helpers:
                 th.join(5.0)
