@@ -748,12 +748,13 @@ def bad_reload(ctx: Ctx) -> Outcome:
     return out
 
 
-_RIG_TIMING = frozenset({FaultCode.STALE_DATA, FaultCode.DEADLINE_OVERRUN})
+_RIG_TIMING = frozenset({FaultCode.STALE_DATA, FaultCode.DEADLINE_OVERRUN, FaultCode.LINK_TIMEOUT})
 
 
 def _rig_noise(ctx: Ctx, rig: Rig, out: Outcome) -> None:
-    """Real time: a stale heartbeat or an overrun in a case that is not about them is the shared machine
-    stalling the soft-PLC or the loop — the run is repeated (and the failed attempt reported)."""
+    """Real time: a stale heartbeat, an overrun or a link time-out in a case that touches none of them is
+    the shared machine stalling (this VM stalls every thread for 20-70 ms every 120 s): the run is
+    repeated, and the failed attempt reported."""
     faults = rig.loop.stats.faults
     if ctx.mode == "realtime" and faults and all(code in _RIG_TIMING for _, code, _ in faults):
         out.prelude_failed = True
