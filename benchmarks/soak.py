@@ -22,12 +22,17 @@ soak.  Modes:
     (default 10,000 strokes).
 ``realtime``
     ``fbpress sim serve`` in its own process, the loop here over S7 on the
-    wall clock, as in production (default 1,800 s).
+    wall clock, as in production (default 1,800 s).  A host-stall probe per
+    CPU (:mod:`stall_probe`, ``SCHED_FIFO`` above the loop) records every
+    gap of the machine; each fault is then classified as explained by a
+    measured stall or unexpected (the rule: :func:`stall_probe.stall_explains`),
+    and the soft-PLC's lag is sampled every ``--plc-lag-every-s`` seconds.
 
 Usage::
 
     .venv/bin/python benchmarks/soak.py lockstep [--strokes 10000] [--seed 0] [--json]
-    .venv/bin/python benchmarks/soak.py realtime [--duration 1800] [--json]
+    .venv/bin/python benchmarks/soak.py realtime [--duration 1800] [--fifo 50] [--json]
+    .venv/bin/python benchmarks/soak.py classify RESULT.json   # a saved realtime run, classified again
 """
 
 from __future__ import annotations
@@ -43,6 +48,9 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from stall_probe import FaultRule, StallProbe, classify_faults
 
 from runtime import logs
 from runtime.config import PressConfig, load_config
@@ -258,10 +266,37 @@ def soak_realtime(args, data_dir: Path) -> dict:
     helper: threading.Thread | None = None
     recoveries = {"resets": 0, "plc_respawns": 0}
     bdc_start = cfg.stages.bdc_m + cfg.stages.bdc_hysteresis_m
+    probe_fifo = args.probe_fifo if args.probe_fifo is not None else min(99, (args.fifo or 50) + 10)
+    probe = StallProbe(fifo=probe_fifo, threshold_s=args.stall_threshold_ms * 1e-3).start()
+    lag = _PlcLagSampler(plc, args.plc_lag_every_s)
+    rule = FaultRule(
+        period_s=1.0 / cfg.loop.rate_hz,
+        overrun_cycles=cfg.supervision.overrun_cycles,
+        stale_cycles=cfg.supervision.stale_cycles,
+        io_timeout_s=cfg.plc.io_timeout_s,
+        watchdog_s=_PLC_WATCHDOG_S,
+    )
+    provisional = {"note": ""}
+
+    def classify_so_far() -> dict:
+        # the loop stamps faults relative to its start on time.monotonic, the probes' clock
+        faults = [
+            {"t_s": t, "code": c, "name": FaultCode(c).name, "cause": why} for t, c, why in list(loop.stats.faults)
+        ]
+        return classify_faults(faults, [s.shifted(loop._t0) for s in probe.snapshot()], rule)
+
+    def provisional_note() -> None:
+        v = classify_so_far()
+        st = probe.snapshot()
+        provisional["note"] = (f"stalls {len(st)} (max {max((x.stalled_s for x in st), default=0) * 1e3:.0f} ms)  "
+                               f"explained {v['faults_explained_by_host_stall']}  unexpected {v['faults_unexpected']}")
+
+    lag.on_sample = provisional_note
     t0 = time.perf_counter()
     try:
         plc.proc.set_inputs(cycle_start=False)
         loop.start()
+        lag.start(loop._t0)
         if args.fifo:
             # this (the loop's) thread only: the writer thread, started in start(), stays SCHED_OTHER
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.fifo))
@@ -298,25 +333,44 @@ def soak_realtime(args, data_dir: Path) -> dict:
                 rss["warm_kib"] = rss_kib()
                 plc_rss["warm_kib"] = rss_kib(plc.proc.proc.pid)
             if time.perf_counter() >= next_report:
-                _progress(loop, t0, samples=rss["samples_kib"])
+                _progress(loop, t0, provisional["note"], samples=rss["samples_kib"])
                 next_report += args.report_every_s
         plc_rss["end_kib"] = rss_kib(plc.proc.proc.pid)
         rss["end_kib"] = rss_kib()
     finally:
         loop.stop()
+        lag.stop()
+        probe.stop()
         if helper is not None:
             helper.join(30.0)
         plc.stop()
     wall = time.perf_counter() - t0
     rss["after_stop_kib"] = rss_kib()
     lags = [f.get("max_lag_s") for f in plc.finals if f.get("max_lag_s") is not None]
+    t_loop0 = loop._t0
+    verdict = classify_so_far()
     extra = {
         "mode": "realtime",
         "seed": args.seed,
         "rate_hz": cfg.loop.rate_hz,
         "duration_s": args.duration,
         "sched_fifo": args.fifo or None,
-        "supervision": {"overrun_cycles": cfg.supervision.overrun_cycles, "stale_cycles": cfg.supervision.stale_cycles},
+        "supervision": {
+            "overrun_cycles": cfg.supervision.overrun_cycles,
+            "stale_cycles": cfg.supervision.stale_cycles,
+            "io_timeout_s": cfg.plc.io_timeout_s,
+            "config": args.config or "built-in defaults",
+        },
+        "load_average": _loadavg(),
+        "faults_total": verdict["faults_total"],
+        "faults_explained_by_host_stall": verdict["faults_explained_by_host_stall"],
+        "faults_unexpected": verdict["faults_unexpected"],
+        "unexpected_faults": verdict["unexpected"],
+        "fault_classification": verdict["faults"],
+        "classifier_rule": {k: getattr(rule, k) for k in rule.__dataclass_fields__},
+        "host_stalls": probe.summary(t_loop0),
+        "stalls_raw": [[round(x.start_s - t_loop0, 5), round(x.end_s - t_loop0, 5), round(x.stalled_s, 5), x.cpu]
+                       for x in probe.snapshot()],
         "recoveries": recoveries,
         "soft_plc": {
             "processes": len(plc.finals),
@@ -324,9 +378,77 @@ def soak_realtime(args, data_dir: Path) -> dict:
             "max_lag_s": max(lags) if lags else None,
             "last": {k: (plc.finals[-1] if plc.finals else {}).get(k)
                      for k in ("drift_pct", "max_lag_s", "lag_p99_s", "runner_error")},
+            "lag_samples": lag.summary(),
         },
     }
     return _summary(loop, counter, data_dir, rss, wall, extra)
+
+
+_PLC_WATCHDOG_S = 0.1  # fbpress sim serve's --watchdog default, which the soak does not change
+
+
+def _loadavg() -> list[float] | None:
+    try:
+        return [float(x) for x in Path("/proc/loadavg").read_text(encoding="ascii").split()[:3]]
+    except OSError:
+        return None
+
+
+class _PlcLagSampler:
+    """The soft-PLC's scan lag, asked over its control pipe every ``every_s`` seconds (beside the loop).
+
+    Also samples the load average, so the report says how busy the machine was.
+    """
+
+    def __init__(self, plc: _SoftPlc, every_s: float) -> None:
+        self.plc, self.every_s = plc, every_s
+        self.samples: list[dict] = []
+        self.on_sample = None  # called in this thread before each sample (the provisional classification)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self, t0: float) -> None:
+        self._t0 = t0
+        if self.every_s > 0:
+            self._thread = threading.Thread(target=self._run, name="soak-plc-lag", daemon=True)
+            self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.every_s):
+            if self.on_sample is not None:
+                with contextlib.suppress(Exception):  # a provisional figure for the progress line only
+                    self.on_sample()
+            try:
+                st = self.plc.proc.status()
+            except (RuntimeError, OSError, ValueError):
+                continue  # respawning: the next sample will see the new process
+            self.samples.append({
+                "t_s": round(time.monotonic() - self._t0, 1),
+                "max_lag_s": st.get("max_lag_s"),
+                "lag_p99_s": st.get("lag_p99_s"),
+                "load_1min": (_loadavg() or [None])[0],
+            })
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(15.0)
+
+    def summary(self) -> dict:
+        p99 = [s["lag_p99_s"] for s in self.samples if s["lag_p99_s"] is not None]
+        mx = [s["max_lag_s"] for s in self.samples if s["max_lag_s"] is not None]
+        load = [s["load_1min"] for s in self.samples if s["load_1min"] is not None]
+        return {
+            "samples": len(self.samples),
+            "every_s": self.every_s,
+            "max_lag_s": max(mx) if mx else None,
+            "lag_p99_s_max": max(p99) if p99 else None,
+            "lag_p99_s_median": sorted(p99)[len(p99) // 2] if p99 else None,
+            "load_1min_min": min(load) if load else None,
+            "load_1min_max": max(load) if load else None,
+            "load_1min_mean": round(sum(load) / len(load), 2) if load else None,
+            "raw": self.samples,
+        }
 
 
 def _recover_realtime(plc: _SoftPlc, respawn: bool) -> None:
@@ -341,9 +463,29 @@ def _recover_realtime(plc: _SoftPlc, respawn: bool) -> None:
         plc.proc.set_inputs(cycle_start=True)
 
 
+def reclassify(path: str) -> dict:
+    """Classify the faults of a saved real-time soak JSON again, from its raw stalls (the rule may have changed)."""
+    from stall_probe import Stall, summarize_stalls
+
+    d = json.loads(Path(path).read_text(encoding="utf-8"))
+    stalls = [Stall(a, b, c, cpu) for a, b, c, cpu in d["stalls_raw"]]
+    rule = FaultRule(**d["classifier_rule"])
+    faults = [{k: f[k] for k in ("t_s", "code", "name", "cause")} for f in d["fault_classification"]]
+    v = classify_faults(faults, stalls, rule)
+    return {
+        "faults_total": v["faults_total"],
+        "faults_explained_by_host_stall": v["faults_explained_by_host_stall"],
+        "faults_unexpected": v["faults_unexpected"],
+        "unexpected_faults": v["unexpected"],
+        "fault_classification": v["faults"],
+        "host_stalls": summarize_stalls(stalls, len(d["host_stalls"]["cpus"])),
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("mode", choices=("lockstep", "realtime"))
+    ap.add_argument("mode", choices=("lockstep", "realtime", "classify"))
+    ap.add_argument("result", nargs="?", help="classify: a saved realtime --json output")
     ap.add_argument("--strokes", type=int, default=10_000, help="lockstep: strokes to run (default 10000)")
     ap.add_argument("--duration", type=float, default=1800.0, help="realtime: seconds to run (default 1800)")
     ap.add_argument("--seed", type=int, default=0, help="plant sensor-noise seed (default 0)")
@@ -356,8 +498,26 @@ def main(argv: list[str] | None = None) -> int:
         help="realtime: run the loop thread at SCHED_FIFO PRIO (as the systemd unit does) and the soft-PLC's "
         "threads at PRIO-10 (needs root or CAP_SYS_NICE; default 0: off)",
     )
+    ap.add_argument(
+        "--probe-fifo", type=int, default=None, metavar="PRIO",
+        help="realtime: SCHED_FIFO priority of the host-stall probes (default: the loop's + 10, or 60; "
+        "0: normal priority; falls back to normal priority, and says so, when not permitted)",
+    )
+    ap.add_argument("--stall-threshold-ms", type=float, default=5.0,
+                    help="realtime: record probe gaps longer than the 1 ms sleep plus this (default 5)")
+    ap.add_argument("--plc-lag-every-s", type=float, default=10.0,
+                    help="realtime: sample the soft-PLC's lag every S seconds (default 10; 0: off)")
     ap.add_argument("--json", action="store_true", help="one-line JSON (default: indented)")
     args = ap.parse_args(argv)
+    if args.mode == "classify":
+        if not args.result:
+            ap.error("classify needs the path of a saved realtime result")
+        try:
+            out = reclassify(args.result)
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            ap.error(f"{args.result}: not a saved realtime soak result ({type(exc).__name__}: {exc})")
+        print(json.dumps(out, indent=None if args.json else 2))
+        return 0
     logs.configure("console", "warning")
     with contextlib.ExitStack() as stack:
         if args.data_dir:

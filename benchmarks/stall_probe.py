@@ -1,0 +1,422 @@
+"""Host-stall probe and fault classifier for the real-time soak.
+
+A real-time soak on a shared VM sees timing faults that the runtime did not
+cause: the hypervisor stops the guest's CPUs for tens of milliseconds.  This
+module turns "the machine stalled" from a judgement by eye into a measurement,
+and decides for every fault of a soak whether a measured stall explains it.
+
+The probe
+---------
+One probe process per CPU the soak may use, pinned to that CPU, at
+``SCHED_FIFO`` above the loop's priority (normal priority when not permitted,
+and the summary says so).  Each sleeps ``sleep_s`` (1 ms) in a loop on
+``CLOCK_MONOTONIC`` (``time.monotonic``, the clock of the loop's fault
+timestamps) and records every wake whose gap to the previous wake exceeds the
+sleep by more than ``threshold_s`` (5 ms).  Separate processes, not threads of
+the soak: a probe thread would share the loop's GIL, and a GIL hold in the
+soak process would then pass for a host stall.  A stall on a probe's CPU
+stops the probe there, whatever runs on it.
+
+The classifier
+--------------
+:func:`classify_faults` is a pure function of the faults, the stalls and the
+supervision settings; :func:`stall_explains` holds the rule, documented there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import select
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+#: Lower edges of the stall histogram, ms (the last bucket is open).
+HISTOGRAM_EDGES_MS = (5.0, 10.0, 20.0, 50.0, 100.0)
+
+_TIMING_CODES = {"DEADLINE_OVERRUN"}
+_READ_CODES = {"LINK_TIMEOUT"}
+_WRITE_CODES = {"LINK_DOWN"}
+_STALE_CODES = {"STALE_DATA"}
+_WATCHDOG_CODES = {"PLC_WATCHDOG"}
+
+
+@dataclass(frozen=True)
+class Stall:
+    """One gap in a probe's 1 ms sleep loop, on ``CLOCK_MONOTONIC`` seconds.
+
+    ``start_s`` is the probe's last wake before the gap, ``end_s`` its first
+    wake after it; ``stalled_s`` is the gap minus the nominal sleep, a lower
+    bound on how long the CPU did not run the probe.
+    """
+
+    start_s: float
+    end_s: float
+    stalled_s: float
+    cpu: int | None = None
+    gaps: int = 1  # probe gaps merged into this one (see merge_stalls)
+
+    def shifted(self, t0: float) -> Stall:
+        """The same stall on a clock whose zero is ``t0`` (the loop's fault times are relative to its start)."""
+        return Stall(self.start_s - t0, self.end_s - t0, self.stalled_s, self.cpu, self.gaps)
+
+
+def merge_stalls(stalls: Iterable[Stall], max_gap_s: float) -> list[Stall]:
+    """Stall episodes: one CPU's stalls less than ``max_gap_s`` apart, merged.
+
+    A hypervisor often stops a vCPU many times in a burst, each stop shorter
+    than a tolerance, with a fraction of a millisecond of run time between
+    them; the loop then misses deadline after deadline without one on-time
+    cycle that would reset its overrun count.  An episode's ``stalled_s`` is
+    the sum of its members' (a lower bound of the time the CPU did not run),
+    its start and end those of its first and last member.
+    """
+    by_cpu: dict[int | None, list[Stall]] = {}
+    for s in sorted(stalls, key=lambda s: s.start_s):
+        by_cpu.setdefault(s.cpu, []).append(s)
+    out: list[Stall] = []
+    for cpu, group in by_cpu.items():
+        cur = group[0]
+        for s in group[1:]:
+            if s.start_s - cur.end_s < max_gap_s:
+                cur = Stall(cur.start_s, max(cur.end_s, s.end_s), cur.stalled_s + s.stalled_s, cpu, cur.gaps + s.gaps)
+            else:
+                out.append(cur)
+                cur = s
+        out.append(cur)
+    return sorted(out, key=lambda s: s.start_s)
+
+
+@dataclass(frozen=True)
+class FaultRule:
+    """The supervision settings a stall must beat to cause each kind of fault.
+
+    Parameters
+    ----------
+    period_s : float
+        Loop period (1 / ``loop.rate_hz``).
+    overrun_cycles : int
+        ``supervision.overrun_cycles``.
+    stale_cycles : int
+        ``supervision.stale_cycles``.
+    io_timeout_s : float
+        ``plc.io_timeout_s``.
+    watchdog_s : float
+        The PLC's PC-heartbeat watchdog (the soft-PLC's ``--watchdog``, 0.1 s).
+    window_periods : int
+        "A few periods": how far, in periods, the fault may come after the end
+        of the stall that caused it (and the slack for the probe's 1 ms
+        resolution on the other side).
+    merge_periods : int
+        Stalls of one CPU less than this many periods apart form one episode
+        (:func:`merge_stalls`): the loop needs about two periods of run time
+        (one cycle, then an on-time start) to reset its overrun count.
+    """
+
+    period_s: float
+    overrun_cycles: int
+    stale_cycles: int
+    io_timeout_s: float
+    watchdog_s: float = 0.1
+    window_periods: int = 5
+    merge_periods: int = 2
+
+
+def stall_explains(stall: Stall, code: str, t_fault_s: float, rule: FaultRule) -> bool:
+    """Whether ``stall`` could have caused a fault ``code`` recorded at ``t_fault_s`` (same clock).
+
+    ``stall`` is a probe gap or an episode of them (:func:`merge_stalls`;
+    :func:`classify_faults` passes episodes).  The loop stamps a fault with
+    the start of the cycle that detected it.  With ``T`` the period,
+    ``W = window_periods × T`` and ``s``, ``e``, ``d`` the stall's start, end
+    and ``stalled_s``:
+
+    * ``DEADLINE_OVERRUN`` (``overrun_cycles`` deadlines missed; one cycle
+      ``n`` periods late misses ``n``): ``d ≥ overrun_cycles × T`` and the stall
+      ended shortly before the fault, ``t_fault − W ≤ e ≤ t_fault + W``.
+    * ``LINK_TIMEOUT`` (the cycle's read outlived ``io_timeout_s``):
+      ``d ≥ io_timeout_s`` and the stall overlaps the read,
+      ``[s, e] ∩ [t_fault − W, t_fault + io_timeout_s + W] ≠ ∅``.
+    * ``LINK_DOWN`` (a write that timed out closes the link; the next cycle
+      reports it down): ``d ≥ io_timeout_s`` and
+      ``[s, e] ∩ [t_fault − io_timeout_s − 2T − W, t_fault + W] ≠ ∅``.
+    * ``STALE_DATA`` (``plc_heartbeat`` unchanged over ``stale_cycles``
+      cycles): ``d ≥ (stale_cycles − 1) × T`` and
+      ``[s, e] ∩ [t_fault − stale_cycles × T − W, t_fault + W] ≠ ∅``.
+    * ``PLC_WATCHDOG`` (the PLC saw no PC heartbeat for ``watchdog_s``):
+      ``d ≥ watchdog_s`` and
+      ``[s, e] ∩ [t_fault − watchdog_s − W, t_fault + W] ≠ ∅``.
+    * Any other code (sensor, E-stop, protocol, internal ...): never — a
+      stall cannot produce it.
+
+    The length test is on ``d``, the probe's lower bound, so a stall only
+    just below a tolerance never explains a fault.
+    """
+    w = rule.window_periods * rule.period_s
+    s, e, d = stall.start_s, stall.end_s, stall.stalled_s
+
+    def overlaps(lo: float, hi: float) -> bool:
+        return s <= hi and e >= lo
+
+    if code in _TIMING_CODES:
+        return d >= rule.overrun_cycles * rule.period_s and t_fault_s - w <= e <= t_fault_s + w
+    if code in _READ_CODES:
+        return d >= rule.io_timeout_s and overlaps(t_fault_s - w, t_fault_s + rule.io_timeout_s + w)
+    if code in _WRITE_CODES:
+        return d >= rule.io_timeout_s and overlaps(t_fault_s - rule.io_timeout_s - 2 * rule.period_s - w, t_fault_s + w)
+    if code in _STALE_CODES:
+        return d >= (rule.stale_cycles - 1) * rule.period_s and overlaps(
+            t_fault_s - rule.stale_cycles * rule.period_s - w, t_fault_s + w
+        )
+    if code in _WATCHDOG_CODES:
+        return d >= rule.watchdog_s and overlaps(t_fault_s - rule.watchdog_s - w, t_fault_s + w)
+    return False
+
+
+def classify_faults(faults: Iterable[dict], stalls: Sequence[Stall], rule: FaultRule) -> dict:
+    """Split a soak's faults into "explained by a host stall" and "unexpected".
+
+    Parameters
+    ----------
+    faults : iterable of dict
+        Each with ``t_s`` (the loop's fault time, on the stalls' clock) and
+        ``name`` (the :class:`runtime.faults.FaultCode` name); other keys are
+        kept.
+    stalls : sequence of Stall
+        Every stall the probes recorded, on the same clock as ``t_s``.
+    rule : FaultRule
+        The settings the soak ran with.
+
+    Returns
+    -------
+    dict
+        ``faults_total``, ``faults_explained_by_host_stall``,
+        ``faults_unexpected`` and ``faults`` (each fault with ``explained``
+        and, when explained, the longest stall that explains it).
+    """
+    episodes = merge_stalls(stalls, rule.merge_periods * rule.period_s)
+    out = []
+    for f in faults:
+        cands = [s for s in episodes if stall_explains(s, f["name"], f["t_s"], rule)]
+        best = max(cands, key=lambda s: s.stalled_s) if cands else None
+        row = {**f, "explained": best is not None}
+        if best is not None:
+            row["stall"] = {
+                "start_s": round(best.start_s, 4),
+                "end_s": round(best.end_s, 4),
+                "stalled_ms": round(best.stalled_s * 1e3, 2),
+                "gaps": best.gaps,
+                "cpus": sorted({s.cpu for s in cands if _same_event(s, best)} - {None}),
+            }
+        out.append(row)
+    unexpected = [r for r in out if not r["explained"]]
+    return {
+        "faults_total": len(out),
+        "faults_explained_by_host_stall": len(out) - len(unexpected),
+        "faults_unexpected": len(unexpected),
+        "unexpected": unexpected,
+        "faults": out,
+    }
+
+
+def _same_event(a: Stall, b: Stall) -> bool:
+    return a.start_s <= b.end_s and a.end_s >= b.start_s
+
+
+def summarize_stalls(stalls: Sequence[Stall], n_cpus: int | None = None) -> dict:
+    """Count, max and p99 of the stalls (ms), a histogram, and how many hit every CPU at once.
+
+    ``all_cpus`` counts stalls of one CPU's probe that overlap a stall of every
+    other probe (the whole guest stopped); it needs ``n_cpus``.
+    """
+    ms = sorted(s.stalled_s * 1e3 for s in stalls)
+    hist = {}
+    for i, lo in enumerate(HISTOGRAM_EDGES_MS):
+        hi = HISTOGRAM_EDGES_MS[i + 1] if i + 1 < len(HISTOGRAM_EDGES_MS) else math.inf
+        label = f"{lo:g}-{hi:g}" if math.isfinite(hi) else f">={lo:g}"
+        hist[label] = sum(lo <= x < hi for x in ms)
+    out = {
+        "count": len(ms),
+        "max_ms": round(ms[-1], 2) if ms else 0.0,
+        "p99_ms": round(ms[min(len(ms) - 1, int(0.99 * len(ms)))], 2) if ms else 0.0,
+        "median_ms": round(ms[len(ms) // 2], 2) if ms else 0.0,
+        "histogram_ms": hist,
+    }
+    cpus = sorted({s.cpu for s in stalls if s.cpu is not None})
+    out["per_cpu"] = {str(c): sum(s.cpu == c for s in stalls) for c in cpus}
+    if n_cpus and n_cpus > 1:
+        first = [s for s in stalls if s.cpu == (cpus[0] if cpus else None)]
+        others = [c for c in range(n_cpus) if c != (cpus[0] if cpus else None)]
+        out["all_cpus"] = sum(
+            all(any(o.cpu == c and _same_event(o, s) for o in stalls) for c in others) for s in first
+        )
+    return out
+
+
+def read_steal_ticks(path: str = "/proc/stat") -> dict[str, int]:
+    """Steal ticks (USER_HZ) per ``cpu`` line of ``/proc/stat`` (``cpu`` = all CPUs); empty if unreadable."""
+    out: dict[str, int] = {}
+    with contextlib.suppress(OSError):
+        for line in Path(path).read_text(encoding="ascii").splitlines():
+            f = line.split()
+            if f and f[0].startswith("cpu") and len(f) > 8:
+                out[f[0]] = int(f[8])
+    return out
+
+
+def steal_seconds(start: dict[str, int], end: dict[str, int]) -> dict[str, float]:
+    """Steal time between two :func:`read_steal_ticks` readings, seconds per ``cpu`` line."""
+    hz = os.sysconf("SC_CLK_TCK")
+    return {k: round((end[k] - start[k]) / hz, 2) for k in end if k in start}
+
+
+# ----------------------------------------------------------------------------------------
+# the probe process
+# ----------------------------------------------------------------------------------------
+def _probe_main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description="one host-stall probe (run by StallProbe); stops at EOF on stdin")
+    ap.add_argument("--cpu", type=int, default=None)
+    ap.add_argument("--fifo", type=int, default=0)
+    ap.add_argument("--sleep-s", type=float, default=0.001)
+    ap.add_argument("--threshold-s", type=float, default=0.005)
+    args = ap.parse_args(argv)
+    import gc
+
+    gc.disable()  # a collection in the probe would pass for a stall
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the soak's Ctrl-C ends us through stdin, after its summary
+    note = None
+    if args.cpu is not None:
+        os.sched_setaffinity(0, {args.cpu})
+    fifo = False
+    if args.fifo:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.fifo))
+            fifo = True
+        except OSError as exc:
+            note = f"SCHED_FIFO {args.fifo} not permitted ({exc}); normal priority"
+    print(json.dumps({"event": "ready", "cpu": args.cpu, "sched_fifo": args.fifo if fifo else None, "note": note}),
+          flush=True)
+    sleep, mono, thr, nap = time.sleep, time.monotonic, args.threshold_s, args.sleep_s
+    stdin = sys.stdin.fileno()
+    wakes = 0
+    worst = 0.0
+    t_prev = mono()
+    while True:
+        sleep(nap)
+        t = mono()
+        stalled = t - t_prev - nap
+        if stalled > thr:
+            print(json.dumps({"start_s": t_prev, "end_s": t, "stalled_s": stalled}), flush=True)
+            t = mono()  # the print is the probe's own time, not the host's
+        worst = max(worst, stalled)
+        wakes += 1
+        if wakes % 200 == 0 and select.select([stdin], [], [], 0)[0] and not os.read(stdin, 4096):
+            break
+        t_prev = t
+    print(json.dumps({"event": "done", "wakes": wakes, "worst_stalled_s": worst}), flush=True)
+    return 0
+
+
+class StallProbe:
+    """One probe process per CPU, their stalls collected by reader threads.
+
+    Parameters
+    ----------
+    fifo : int
+        ``SCHED_FIFO`` priority of the probes (0: normal priority).
+    cpus : iterable of int, optional
+        CPUs to probe (default: every CPU this process may run on).
+    threshold_s, sleep_s : float
+        Record gaps longer than ``sleep_s + threshold_s``.
+    """
+
+    def __init__(self, fifo: int = 0, cpus: Iterable[int] | None = None, threshold_s: float = 0.005,
+                 sleep_s: float = 0.001) -> None:
+        self.fifo, self.threshold_s, self.sleep_s = fifo, threshold_s, sleep_s
+        self.cpus = sorted(cpus if cpus is not None else os.sched_getaffinity(0))
+        self.stalls: list[Stall] = []
+        self.ready: list[dict] = []
+        self.done: list[dict] = []
+        self._procs: list[subprocess.Popen] = []
+        self._readers: list[threading.Thread] = []
+        self._lock = threading.Lock()
+        self.steal_start: dict[str, int] = {}
+        self.steal_end: dict[str, int] = {}
+
+    def start(self) -> StallProbe:
+        """Spawn the probes and wait until each has reported its scheduling."""
+        self.steal_start = read_steal_ticks()
+        for cpu in self.cpus:
+            cmd = [sys.executable, str(Path(__file__).resolve()), "--cpu", str(cpu), "--fifo", str(self.fifo),
+                   "--sleep-s", str(self.sleep_s), "--threshold-s", str(self.threshold_s)]
+            p = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
+            self._procs.append(p)
+            hello = json.loads(p.stdout.readline() or "{}")  # type: ignore[union-attr]
+            if hello.get("event") != "ready":
+                self.stop()
+                raise RuntimeError(f"stall probe on CPU {cpu} did not start: {hello!r}")
+            self.ready.append(hello)
+            th = threading.Thread(target=self._read, args=(p, cpu), name=f"stall-probe-{cpu}", daemon=True)
+            th.start()
+            self._readers.append(th)
+        return self
+
+    def _read(self, p: subprocess.Popen, cpu: int) -> None:
+        for line in p.stdout:  # type: ignore[union-attr]
+            msg = json.loads(line)
+            if msg.get("event") == "done":
+                with self._lock:
+                    self.done.append({"cpu": cpu, **msg})
+            elif "stalled_s" in msg:
+                with self._lock:
+                    self.stalls.append(Stall(msg["start_s"], msg["end_s"], msg["stalled_s"], cpu))
+
+    def snapshot(self) -> list[Stall]:
+        """The stalls recorded so far."""
+        with self._lock:
+            return list(self.stalls)
+
+    def stop(self) -> None:
+        """End the probes (EOF on their stdin) and read the steal counters."""
+        for p in self._procs:
+            with contextlib.suppress(OSError):
+                p.stdin.close()  # type: ignore[union-attr]
+        for p in self._procs:
+            try:
+                p.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        for th in self._readers:
+            th.join(5.0)
+        self.steal_end = read_steal_ticks()
+
+    def summary(self, t0: float = 0.0) -> dict:
+        """Scheduling of the probes, stall statistics and steal time (stall times relative to ``t0``)."""
+        fifo = [r.get("sched_fifo") for r in self.ready]
+        notes = sorted({r["note"] for r in self.ready if r.get("note")})
+        return {
+            "probes": len(self.ready),
+            "cpus": self.cpus,
+            "sched_fifo": fifo[0] if fifo and all(f == fifo[0] for f in fifo) else fifo,
+            "priority_note": notes or None,
+            "threshold_ms": self.threshold_s * 1e3,
+            "sleep_ms": self.sleep_s * 1e3,
+            "wakes": sum(d.get("wakes", 0) for d in self.done),
+            **summarize_stalls(self.snapshot(), len(self.cpus)),
+            "steal_s": steal_seconds(self.steal_start, self.steal_end) if self.steal_end else None,
+            "longest": [asdict(s.shifted(t0)) for s in sorted(self.snapshot(), key=lambda s: -s.stalled_s)[:10]],
+        }
+
+
+if __name__ == "__main__":
+    sys.exit(_probe_main())
