@@ -3,15 +3,19 @@
 Per stroke (one :class:`hil_sim.bench_runner.Attempt`), the stage windows are
 those of :func:`runtime.metrics.stroke_windows` on the position the runtime
 read, with BL split at tool contact: the first BL cycle at which the plant's
-*true* position has reached the tool's ``touch_position_m``.  The same windows
+*true* position has reached the tool's ``touch_position_m``, and ``BL_load``
+ending at breakthrough (:func:`runtime.metrics.breakthrough_time`, from the
+main pressure the PLC reported), where ``BL_break`` begins.  The same windows
 judge the plant's true speed and the runtime's estimate; the rms error is the
 tracking error against the target the runtime commanded in each cycle (the
 profile's ramps included), settling, overshoot and band are judged against the
 stage's plateau (:mod:`runtime.metrics`).  A stroke that
 faulted is cut at its first FAULT/HALT cycle; a window the fault cut short is
 not measured (it would judge a stage that never finished).  ``BL`` (the whole
-stage, entry to end, not split) is measured too: it is what "BL" means in the
-acceptance ratio of open-loop to PID rms error.
+stage, entry to end, not split) is measured too, and so is ``BL_blank``
+(BL entry to breakthrough: no-load and blanking, the part of BL a controller
+can act on — the breakthrough's jump is over within ≈ 6 ms, faster than YB1's
+spool moves).
 
 Over strokes (:func:`aggregate`): the median of settling time, overshoot and
 rms error, and the envelope (min of minima, max of maxima) of the steady-state
@@ -26,15 +30,15 @@ from typing import Any
 
 import numpy as np
 
-from runtime.metrics import StageMetrics, response_metrics, stroke_windows
+from runtime.metrics import StageMetrics, breakthrough_time, response_metrics, stroke_windows
 from runtime.profile import SpeedProfile
 from runtime.stages import Stage
 
 STAGE_KEYS: tuple[str, ...] = ("FA", "DT", "BL_noload", "BL_load", "FR")
 """The per-stage keys of the report (Table 9's rows)."""
 
-ALL_KEYS: tuple[str, ...] = (*STAGE_KEYS, "BL")
-"""Reported keys: Table 9's, plus BL as a whole."""
+ALL_KEYS: tuple[str, ...] = (*STAGE_KEYS, "BL_break", "BL_blank", "BL")
+"""Reported keys: Table 9's, plus BL after breakthrough, BL entry → breakthrough and BL as a whole."""
 
 METRIC_KEYS: tuple[str, ...] = ("settling_s", "overshoot_pct", "steady_min_pct", "steady_max_pct", "rms_error_mm_s")
 """The figures of one stage, as in the JSON output."""
@@ -44,6 +48,8 @@ _PLATEAU_STAGE = {
     "DT": Stage.DT,
     "BL_noload": Stage.BL,
     "BL_load": Stage.BL,
+    "BL_break": Stage.BL,
+    "BL_blank": Stage.BL,
     "BL": Stage.BL,
     "FR": Stage.FR,
 }
@@ -84,7 +90,8 @@ def stroke_figures(
     -------
     dict
         ``{"true": {key: StageMetrics | None}, "est": {...}, "contact_t_s": float | None,
-        "not_measured": {key: reason}}`` with keys :data:`ALL_KEYS` (None: not measured).
+        "breakthrough_t_s": float | None, "not_measured": {key: reason}}`` with keys
+        :data:`ALL_KEYS` (None: not measured).
     """
     stage = rec["stage"].astype(int)
     stopped = np.flatnonzero(np.isin(stage, _STOPPED))
@@ -94,15 +101,24 @@ def stroke_figures(
     s = stage[:n]
     contact = contact_time(t, s, true_position_m[:n], touch_m)
     windows = stroke_windows(t, x, s, profile)
+    brk = None
     if contact is not None:
-        windows.update(stroke_windows(t, x, s, profile, contact_t_s=contact))
+        brk = breakthrough_time(t, s, rec["main_pressure_Pa"][:n], contact_t_s=contact)
+        windows.update(stroke_windows(t, x, s, profile, contact_t_s=contact, breakthrough_t_s=brk))
+        if brk is not None:
+            windows["BL_blank"] = (windows["BL_noload"][0], windows["BL_load"][1])
     target = rec["target_m_s"][:n]
     speeds = {"true": true_speed_m_s[:n], "est": rec["speed_est_m_s"][:n]}
-    out: dict[str, Any] = {"true": {}, "est": {}, "contact_t_s": contact, "not_measured": {}}
+    out: dict[str, Any] = {"true": {}, "est": {}, "contact_t_s": contact, "breakthrough_t_s": brk, "not_measured": {}}
     for key in ALL_KEYS:
         why = None
         if key not in windows:
-            why = "no tool contact seen in BL" if key.startswith("BL_") and "BL" in windows else "stage not reached"
+            if key in ("BL_break", "BL_blank") and "BL_load" in windows:
+                why = "no breakthrough seen in BL"
+            elif key.startswith("BL_") and "BL" in windows:
+                why = "no tool contact seen in BL"
+            else:
+                why = "stage not reached"
         else:
             a, b = windows[key]
             if b >= n:

@@ -77,10 +77,13 @@ EXTRA_ROWS: tuple[tuple[str, str, str], ...] = (
     ("BL blanking condition (open loop)", "open-loop", "BL_load"),
     ("FR (open loop)", "open-loop", "FR"),
     ("BL no-load condition (fuzzy adaptive PID)", "fuzzy", "BL_noload"),
+    ("BL after breakthrough (open loop)", "open-loop", "BL_break"),
+    ("BL after breakthrough (PID)", "pid", "BL_break"),
+    ("BL after breakthrough (fuzzy adaptive PID)", "fuzzy", "BL_break"),
 )
 """Rows the paper gives no figures for (Fig. 17 shows open loop only as curves)."""
 
-RATIO_STAGES: tuple[str, ...] = ("FA", "DT", "BL", "BL_noload", "BL_load", "FR")
+RATIO_STAGES: tuple[str, ...] = ("FA", "DT", "BL", "BL_blank", "BL_noload", "BL_load", "BL_break", "FR")
 ACCEPTANCE_STAGES: tuple[str, ...] = ("FA", "DT", "BL")
 ACCEPTANCE_RATIO = 3.0
 

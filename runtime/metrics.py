@@ -27,6 +27,13 @@ motion):
   tracking error: a ramp the profile itself imposes is not an error of the
   controller), else the plateau.
 
+BL under load ends at *breakthrough* (:func:`breakthrough_time`): the part
+tears through, the frame's stored elastic energy is released in a few
+milliseconds and the slide jumps ≈ 5× — faster than any actuator of the press
+can act, and not part of the blanking response the paper's Table 9 judges
+(its BL overshoot is that of the load step at contact).  What follows is
+reported as a window of its own, ``BL_break`` (breakthrough → BL end).
+
 A window that never settles reports ``settled=False`` and NaN for
 ``settling_s``, ``steady_min_pct`` and ``steady_max_pct``; overshoot and rms
 error are still reported.  Nothing is ever extrapolated.
@@ -200,6 +207,85 @@ def _run(stage: np.ndarray, code: Stage) -> tuple[int, int] | None:
     return a, b
 
 
+BREAKTHROUGH_MIN_RATE_PER_S = 5.0
+"""Breakthrough needs the main pressure to fall at least this fast, as a fraction of its BL rise per second
+(the cut itself decays at ≈ 1.4/s on the bundled part, the breakthrough falls at ≈ 20/s)."""
+
+BREAKTHROUGH_ONSET_FRACTION = 0.25
+"""The onset is where the (smoothed) fall rate first reaches this fraction of its steepest value."""
+
+BREAKTHROUGH_SMOOTH_S = 0.006
+"""Moving-average length applied to the main pressure before differentiating it (the oil column rings at ≈ 90 Hz)."""
+
+
+def breakthrough_time(
+    t: np.ndarray,
+    stage: np.ndarray,
+    main_pressure_Pa: np.ndarray,
+    contact_t_s: float | None = None,
+) -> float | None:
+    """Time of breakthrough in BL: the onset of the main pressure's collapse after its peak.
+
+    While the punch cuts, the main pressure follows the blanking force: it
+    rises to its peak and decays slowly (a few hundred bar/s on the bundled
+    part).  At breakthrough the force drops to the residual in a few
+    milliseconds and the pressure falls an order of magnitude faster.  With
+    ``p`` smoothed over :data:`BREAKTHROUGH_SMOOTH_S` and ``r = dp/dt``, the
+    steepest fall ``r_min`` after the BL pressure peak must exceed
+    :data:`BREAKTHROUGH_MIN_RATE_PER_S` × the BL rise (peak − BL entry) per
+    second — else there was no breakthrough (no part, or the stage ended
+    first) and None is returned; breakthrough is the last sample before the
+    steepest fall at which ``r`` was still above
+    :data:`BREAKTHROUGH_ONSET_FRACTION` × ``r_min`` (the start of the collapse).
+
+    Parameters
+    ----------
+    t : array_like
+        Sample times (s) of one stroke.
+    stage : array_like of int
+        Stage code per sample.
+    main_pressure_Pa : array_like
+        Main-cylinder pressure per sample (Pa), as the PLC reported it.
+    contact_t_s : float, optional
+        Tool contact; the search starts there (default: BL entry).
+
+    Returns
+    -------
+    float or None
+    """
+    t = _as_1d("t", t)
+    p_all = _as_1d("main_pressure_Pa", main_pressure_Pa, t.shape[0])
+    bl = np.flatnonzero(np.asarray(stage) == int(Stage.BL))
+    if bl.size < 4:
+        return None
+    a, b = int(bl[0]), int(bl[-1]) + 1
+    if contact_t_s is not None:
+        a = max(a, a + int(np.searchsorted(t[a:b], contact_t_s)))
+    if b - a < 4:
+        return None
+    dt = float(np.median(np.diff(t[a:b])))
+    w = max(1, round(BREAKTHROUGH_SMOOTH_S / dt)) if dt > 0 else 1
+    p = p_all[a:b]
+    if w > 1 and p.shape[0] > w:
+        p = np.convolve(p, np.ones(w) / w, mode="same")
+        # the edges of a 'same' convolution average in zeros: hold them
+        h = w // 2
+        p[:h] = p[h]
+        p[p.shape[0] - h :] = p[p.shape[0] - h - 1]
+    k_pk = int(np.argmax(p))
+    rise = float(p[k_pk] - p_all[bl[0]])
+    r = np.diff(p[k_pk:]) / np.diff(t[a + k_pk : b])
+    if rise <= 0.0 or r.size == 0:
+        return None
+    k_min = int(np.argmin(r))
+    r_min = float(r[k_min])
+    if r_min > -BREAKTHROUGH_MIN_RATE_PER_S * rise:
+        return None
+    above = np.flatnonzero(r[: k_min + 1] > BREAKTHROUGH_ONSET_FRACTION * r_min)
+    k_on = int(above[-1]) + 1 if above.size else 0
+    return float(t[a + k_pk + k_on])
+
+
 def stroke_windows(
     t: np.ndarray,
     position_m: np.ndarray,
@@ -208,19 +294,22 @@ def stroke_windows(
     *,
     contact_t_s: float | None = None,
     contact_position_m: float | None = None,
+    breakthrough_t_s: float | None = None,
 ) -> dict[str, tuple[int, int]]:
     """Index windows ``[start, end)`` of each stage's metrics in one stroke.
 
     Keys: ``FA``, ``DT``, ``FR``, ``SLUG_RETURN`` for the stages present, and
     ``BL_noload`` / ``BL_load`` split at tool contact (``BL`` whole when no
-    contact is given).  A window ends where the stage's deceleration begins
-    (the first sample at or past :meth:`SpeedProfile.decel_start_m`) or where
-    the stage ends.
+    contact is given).  With ``breakthrough_t_s`` too, ``BL_load`` ends at
+    breakthrough and ``BL_break`` runs from there to the BL window's end.  A
+    window ends where the stage's deceleration begins (the first sample at or
+    past :meth:`SpeedProfile.decel_start_m`) or where the stage ends.
 
     Raises
     ------
     ValueError
-        If both or a misplaced contact is given, or a stage occurs twice.
+        If both or a misplaced contact is given, a breakthrough without a
+        contact, or a stage occurs twice.
     """
     t = _as_1d("t", t)
     x = _as_1d("position_m", position_m, t.shape[0])
@@ -229,6 +318,8 @@ def stroke_windows(
         raise ValueError(f"stage: expected {t.shape[0]} samples (like t), got shape {s.shape}")
     if contact_t_s is not None and contact_position_m is not None:
         raise ValueError("contact_t_s and contact_position_m: give one, not both")
+    if breakthrough_t_s is not None and contact_t_s is None and contact_position_m is None:
+        raise ValueError("breakthrough_t_s: needs the tool contact too (contact_t_s or contact_position_m)")
     out: dict[str, tuple[int, int]] = {}
     for code in _REPORTED:
         run = _run(s, code)
@@ -258,6 +349,11 @@ def stroke_windows(
         c = a + int(hit[0])
         out["BL_noload"] = (a, c)
         out["BL_load"] = (c, b)
+        if breakthrough_t_s is not None:
+            hit = np.flatnonzero(t[c:b] >= breakthrough_t_s)
+            k = c + int(hit[0]) if hit.size else b
+            out["BL_load"] = (c, k)
+            out["BL_break"] = (k, b)
     return out
 
 
@@ -270,6 +366,7 @@ def stroke_metrics(
     *,
     contact_t_s: float | None = None,
     contact_position_m: float | None = None,
+    breakthrough_t_s: float | None = None,
     threshold: float = DEFAULT_THRESHOLD,
     min_hold_s: float = 0.0,
     target_m_s: np.ndarray | None = None,
@@ -289,6 +386,9 @@ def stroke_metrics(
         Tool contact in BL, as a time or as a position (one of them): BL is
         then reported as ``BL_noload`` (BL entry → contact) and ``BL_load``
         (contact → BL end).
+    breakthrough_t_s : float, optional
+        Breakthrough (:func:`breakthrough_time`): ``BL_load`` then ends there
+        and ``BL_break`` follows (see :func:`stroke_windows`).
     threshold, min_hold_s : float, optional
         As in :func:`response_metrics`.
     target_m_s : array_like, optional
@@ -305,7 +405,13 @@ def stroke_metrics(
     v = _as_1d("speed_m_s", speed_m_s, t.shape[0])
     _check_time(t)
     windows = stroke_windows(
-        t, position_m, stage, profile, contact_t_s=contact_t_s, contact_position_m=contact_position_m
+        t,
+        position_m,
+        stage,
+        profile,
+        contact_t_s=contact_t_s,
+        contact_position_m=contact_position_m,
+        breakthrough_t_s=breakthrough_t_s,
     )
     out: dict[str, StageMetrics] = {}
     for key, (a, b) in windows.items():

@@ -3,7 +3,9 @@
 The runtime does not know where the tool closes; it sees it as the main
 cylinder pressure rising once the prefill valve is shut in BL.  Contact is
 taken as the first BL sample whose main pressure exceeds the BL-entry value by
-``contact_pressure_rise_Pa``.
+``contact_pressure_rise_Pa``; breakthrough as the onset of the main pressure's
+collapse (:func:`runtime.metrics.breakthrough_time`), where ``BL_load`` ends
+and ``BL_break`` begins.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import math
 
 import numpy as np
 
-from runtime.metrics import stroke_metrics
+from runtime.metrics import breakthrough_time, stroke_metrics
 from runtime.profile import SpeedProfile
 from runtime.stages import Stage
 
@@ -35,12 +37,16 @@ def summarize_stroke(rec: np.ndarray, profile: SpeedProfile) -> dict:
     """Per-stage metrics of one stroke's telemetry records (estimated speed).
 
     Returns a flat, log-friendly dict: ``{STAGE: {settling_s, overshoot_pct,
-    steady_min_pct, steady_max_pct, rms_error_mm_s}}`` with NaN rendered None.
+    steady_min_pct, steady_max_pct, rms_error_mm_s}}`` (``BL_break`` when a
+    breakthrough was seen) with NaN rendered None.
     """
     contact = bl_contact_time(rec)
+    brk = None
+    if contact is not None:
+        brk = breakthrough_time(rec["t_s"], rec["stage"], rec["main_pressure_Pa"], contact_t_s=contact)
     metrics = stroke_metrics(
         rec["t_s"], rec["position_m"], rec["speed_est_m_s"], rec["stage"], profile, contact_t_s=contact,
-        target_m_s=rec["target_m_s"],
+        breakthrough_t_s=brk, target_m_s=rec["target_m_s"],
     )
     out: dict = {}
     for key, m in metrics.items():

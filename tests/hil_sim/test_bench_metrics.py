@@ -17,6 +17,21 @@ PROFILE = SpeedProfile(ProfileConfig())
 DT = 0.002
 
 
+BREAK_X = 0.0685
+"""Where the synthetic part breaks through (the main pressure collapses)."""
+
+
+def _main_pressure(x: np.ndarray, stage: np.ndarray) -> np.ndarray:
+    """BL: rise from contact (60 mm) to 190 bar at 63 mm, slow decay to 100 bar at 68.5 mm, then 75 bar."""
+    p = np.zeros(x.shape[0])
+    bl = stage == int(Stage.BL)
+    rise = np.clip((x - 0.060) / 0.003, 0.0, 1.0) * 190e5
+    decay = 190e5 - np.clip((x - 0.063) / 0.0055, 0.0, 1.0) * 90e5
+    p[bl] = np.where(x[bl] < 0.063, rise[bl], decay[bl])
+    p[bl & (x >= BREAK_X)] = 75e5
+    return p
+
+
 def _stroke(fault_in_bl: bool = False):
     """FA 0→50 mm at the profile's plateau, DT to 59.5 mm, BL to 69.5 mm, FR down to 0: a first-order speed.
 
@@ -53,6 +68,7 @@ def _stroke(fault_in_bl: bool = False):
     rec["t_s"], rec["position_m"], rec["stage"], rec["target_m_s"] = t, x, st, r
     v = np.array(v)
     rec["speed_est_m_s"] = v + 0.001
+    rec["main_pressure_Pa"] = _main_pressure(rec["position_m"], rec["stage"])
     if fault_in_bl:
         bl = np.flatnonzero(rec["stage"] == int(Stage.BL))
         cut = int(bl[len(bl) // 2])
@@ -73,8 +89,18 @@ def test_contact_is_the_first_bl_sample_at_the_tool():
 def test_true_and_estimate_are_judged_on_the_same_windows():
     rec, x, v = _stroke()
     fig = stroke_figures(rec, x, v, PROFILE, 0.060)
-    assert set(fig["true"]) == {"FA", "DT", "BL_noload", "BL_load", "FR", "BL"}
+    assert set(fig["true"]) == {"FA", "DT", "BL_noload", "BL_load", "BL_break", "BL_blank", "FR", "BL"}
     assert fig["not_measured"] == {}
+    # BL_load ends where the main pressure collapses; BL_break and BL_blank split BL there
+    k = int(np.flatnonzero((rec["stage"] == int(Stage.BL)) & (rec["position_m"] >= BREAK_X))[0])
+    # the detector smooths over 6 ms centred: the onset may show up to half of that (+ a sample) early, never late
+    lag = fig["breakthrough_t_s"] - rec["t_s"][k]
+    assert -(0.003 + DT) - 1e-9 <= lag <= DT + 1e-9
+    c = int(np.searchsorted(rec["t_s"], fig["breakthrough_t_s"]))
+    w = slice(c, int(np.flatnonzero(rec["stage"] == int(Stage.BL))[-1]) + 1)
+    assert fig["true"]["BL_break"] == response_metrics(
+        rec["t_s"][w], v[w], PROFILE.plateau(Stage.BL), reference_m_s=rec["target_m_s"][w]
+    )
     bl = np.flatnonzero(rec["stage"] == int(Stage.BL))
     c = int(np.searchsorted(rec["t_s"], fig["contact_t_s"]))
     # BL_noload is BL entry → contact, judged against the BL plateau, exactly as response_metrics would

@@ -11,6 +11,7 @@ import pytest
 from runtime.metrics import (
     NOT_MEASURED,
     StageMetrics,
+    breakthrough_time,
     response_metrics,
     stroke_metrics,
     stroke_slices,
@@ -340,3 +341,53 @@ def test_stroke_metrics_passes_the_commanded_target_to_the_rms():
     tracking = stroke_metrics(t, x, v, stage, prof, target_m_s=target - 0.001)["DT"]
     assert plateau.rms_error_mm_s == pytest.approx(1.0)
     assert tracking.rms_error_mm_s == pytest.approx(2.0)
+
+
+# --------------------------------------------------------------------------
+# breakthrough: where BL under load ends
+# --------------------------------------------------------------------------
+def _bl_pressure(collapse_s: float | None, fall_s: float = 0.006, dt: float = 0.002):
+    """BL of 1 s: rise to 190 bar by 0.4 s, slow decay (≈ 260 bar/s), then a collapse to 30 bar over ``fall_s``."""
+    t = np.arange(0.0, 1.0, dt)
+    p = np.where(t < 0.4, t / 0.4 * 190e5, 190e5 - (t - 0.4) * 260e5)
+    if collapse_s is not None:
+        after = t >= collapse_s
+        p_at = np.interp(collapse_s, t, p)
+        p[after] = np.maximum(30e5, p_at - (t[after] - collapse_s) / fall_s * (p_at - 30e5))
+    return t, np.full(t.shape, int(Stage.BL)), p
+
+
+@pytest.mark.parametrize("collapse", [0.5, 0.8, 0.9])
+def test_breakthrough_is_the_onset_of_the_pressure_collapse_never_late(collapse):
+    t, st, p = _bl_pressure(collapse)
+    tb = breakthrough_time(t, st, p)
+    # the 6 ms smoothing may show the onset up to half of it (plus a sample) early, never later than a sample
+    assert collapse - 0.003 - 0.002 - 1e-9 <= tb <= collapse + 0.002 + 1e-9
+
+
+def test_no_collapse_no_breakthrough():
+    t, st, p = _bl_pressure(None)
+    assert breakthrough_time(t, st, p) is None  # the slow decay of the cut is not a breakthrough
+    # a gentle release (the rise lost over 0.5 s) is not one either
+    t, st, p = _bl_pressure(0.8, fall_s=0.5)
+    assert breakthrough_time(t, st, p) is None
+    assert breakthrough_time(t, np.full(t.shape, int(Stage.FR)), p) is None  # no BL at all
+
+
+def test_breakthrough_search_starts_at_contact_and_ignores_other_stages():
+    t, st, p = _bl_pressure(0.8)
+    st[:100] = int(Stage.DT)  # the first 0.2 s were DT: BL starts later, the collapse is still found
+    assert breakthrough_time(t, st, p) == pytest.approx(0.8, abs=0.006)
+    assert breakthrough_time(t, st, p, contact_t_s=0.3) == pytest.approx(0.8, abs=0.006)
+
+
+def test_breakthrough_splits_bl_load_and_bl_break():
+    cfg = StageConfig()
+    t = np.arange(0.0, 1.0, 0.002)
+    x = cfg.dt_to_bl_m + 0.01 * t  # BL at 10 mm/s
+    st = np.full(t.shape, int(Stage.BL))
+    w = stroke_windows(t, x, st, SpeedProfile(ProfileConfig()), contact_t_s=0.05, breakthrough_t_s=0.8)
+    assert w["BL_noload"][1] == w["BL_load"][0]
+    assert t[w["BL_load"][1]] == pytest.approx(0.8) and w["BL_break"][0] == w["BL_load"][1]
+    with pytest.raises(ValueError, match="breakthrough_t_s"):
+        stroke_windows(t, x, st, SpeedProfile(ProfileConfig()), breakthrough_t_s=0.8)
