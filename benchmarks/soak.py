@@ -41,6 +41,7 @@ import argparse
 import contextlib
 import json
 import os
+import signal
 import sys
 import tempfile
 import threading
@@ -268,7 +269,7 @@ def soak_realtime(args, data_dir: Path) -> dict:
     bdc_start = cfg.stages.bdc_m + cfg.stages.bdc_hysteresis_m
     probe_fifo = args.probe_fifo if args.probe_fifo is not None else min(99, (args.fifo or 50) + 10)
     probe = StallProbe(fifo=probe_fifo, threshold_s=args.stall_threshold_ms * 1e-3).start()
-    lag = _PlcLagSampler(plc, args.plc_lag_every_s)
+    lag = _PlcLagSampler(plc, args.sample_every_s, ask_plc=args.ask_plc_lag)
     rule = FaultRule(
         period_s=1.0 / cfg.loop.rate_hz,
         overrun_cycles=cfg.supervision.overrun_cycles,
@@ -287,11 +288,27 @@ def soak_realtime(args, data_dir: Path) -> dict:
 
     def provisional_note() -> None:
         v = classify_so_far()
+        if args.live_json:  # the raw material so far, for `soak.py classify` while the soak runs
+            live = {
+                "stalls_raw": [[x.start_s - loop._t0, x.end_s - loop._t0, x.stalled_s, x.cpu]
+                               for x in probe.snapshot()],
+                "classifier_rule": {k: getattr(rule, k) for k in rule.__dataclass_fields__},
+                "fault_classification": v["faults"],
+                "host_stalls": {"cpus": probe.cpus},
+            }
+            tmp = Path(args.live_json + ".tmp")
+            tmp.write_text(json.dumps(live), encoding="utf-8")
+            tmp.replace(args.live_json)
         st = probe.snapshot()
         provisional["note"] = (f"stalls {len(st)} (max {max((x.stalled_s for x in st), default=0) * 1e3:.0f} ms)  "
                                f"explained {v['faults_explained_by_host_stall']}  unexpected {v['faults_unexpected']}")
 
     lag.on_sample = provisional_note
+    fault_cycles: dict[int, dict] = {}  # index in loop.stats.faults -> the cycles before it
+    # SIGTERM/SIGINT end the soak early, with its report (a shell's background job ignores SIGINT: set it)
+    stop_signal: list[int] = []
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda signum, _f: stop_signal.append(signum))
     t0 = time.perf_counter()
     try:
         plc.proc.set_inputs(cycle_start=False)
@@ -305,12 +322,16 @@ def soak_realtime(args, data_dir: Path) -> dict:
         armed = False
         recovering = False
         helper_done = 0.0
-        while loop.clock.now() < t_end:
+        while loop.clock.now() < t_end and not stop_signal:
             loop.tick()
             if not armed and loop.stats.cycles > 50:
                 plc.proc.set_inputs(cycle_start=True)  # one blocking call, before any stroke
                 armed = True
             stage = loop.machine.stage
+            if len(loop.stats.faults) > len(fault_cycles):  # a new fault: the cycles before it, while in the ring
+                snap = _cycles_before_fault(loop)
+                for i in range(len(fault_cycles), len(loop.stats.faults)):
+                    fault_cycles[i] = snap
             if stage in (Stage.FAULT, Stage.HALT) and not recovering:
                 respawn = loop.inputs.position_m > bdc_start
                 _progress(loop, t0, f"FAULT {loop.machine.fault_code.name}: {'new soft-PLC, ' if respawn else ''}"
@@ -366,7 +387,8 @@ def soak_realtime(args, data_dir: Path) -> dict:
         "faults_explained_by_host_stall": verdict["faults_explained_by_host_stall"],
         "faults_unexpected": verdict["faults_unexpected"],
         "unexpected_faults": verdict["unexpected"],
-        "fault_classification": verdict["faults"],
+        "fault_classification": [{**f, "cycles_before": fault_cycles.get(i)} for i, f in enumerate(verdict["faults"])],
+        "stopped_early_by_signal": stop_signal[0] if stop_signal else None,
         "classifier_rule": {k: getattr(rule, k) for k in rule.__dataclass_fields__},
         "host_stalls": probe.summary(t_loop0),
         "stalls_raw": [[round(x.start_s - t_loop0, 5), round(x.end_s - t_loop0, 5), round(x.stalled_s, 5), x.cpu]
@@ -376,12 +398,37 @@ def soak_realtime(args, data_dir: Path) -> dict:
             "processes": len(plc.finals),
             "rss_kib": plc_rss,
             "max_lag_s": max(lags) if lags else None,
+            "max_lag_s_per_process": [None if x is None else round(x, 4) for x in lags],
             "last": {k: (plc.finals[-1] if plc.finals else {}).get(k)
                      for k in ("drift_pct", "max_lag_s", "lag_p99_s", "runner_error")},
             "lag_samples": lag.summary(),
         },
     }
     return _summary(loop, counter, data_dir, rss, wall, extra)
+
+
+def _cycles_before_fault(loop: ControlLoop, n: int = 40) -> dict:
+    """The loop's last ``n`` cycles as recorded (interval, compute, I/O, ms) and the CPU it runs on.
+
+    Taken when the soak first sees FAULT (one cycle after it): whether the
+    cycles before a fault were late one by one or all at once, and whether
+    I/O or compute took the time, is what tells a stall from a slow loop.
+    """
+    c = loop.ring.cursor
+    rec = loop.ring.copy_span(max(0, c - n), c)
+    cpu = None
+    with contextlib.suppress(OSError, IndexError, ValueError):
+        cpu = int(Path("/proc/thread-self/stat").read_text(encoding="ascii").rsplit(")", 1)[1].split()[36])
+    if rec is None or not len(rec):
+        return {"loop_cpu": cpu}
+    return {
+        "loop_cpu": cpu,
+        "t0_s": round(float(rec["t_s"][0]), 4),
+        "period_ms": [round(float(x) * 1e3, 2) for x in rec["period_s"]],
+        "compute_ms": [round(float(x) * 1e3, 2) for x in rec["compute_s"]],
+        "io_ms": [round(float(x) * 1e3, 2) for x in rec["io_s"]],
+        "stage": [int(x) for x in rec["stage"]],
+    }
 
 
 _PLC_WATCHDOG_S = 0.1  # fbpress sim serve's --watchdog default, which the soak does not change
@@ -395,13 +442,17 @@ def _loadavg() -> list[float] | None:
 
 
 class _PlcLagSampler:
-    """The soft-PLC's scan lag, asked over its control pipe every ``every_s`` seconds (beside the loop).
+    """The load average every ``every_s`` seconds, and the soft-PLC's scan lag if ``ask_plc`` (beside the loop).
 
-    Also samples the load average, so the report says how busy the machine was.
+    Asking the soft-PLC is off by default: its ``status`` sorts the 2-minute
+    lag window (120,000 samples, ~18 ms) holding its GIL, so its S7 handler
+    answers that late and the loop sees a 20 ms read (LINK_TIMEOUT,
+    DEADLINE_OVERRUN) that the soak itself caused.  The per-process figures
+    come from the final status of each soft-PLC process instead.
     """
 
-    def __init__(self, plc: _SoftPlc, every_s: float) -> None:
-        self.plc, self.every_s = plc, every_s
+    def __init__(self, plc: _SoftPlc, every_s: float, ask_plc: bool) -> None:
+        self.plc, self.every_s, self.ask_plc = plc, every_s, ask_plc
         self.samples: list[dict] = []
         self.on_sample = None  # called in this thread before each sample (the provisional classification)
         self._stop = threading.Event()
@@ -418,10 +469,12 @@ class _PlcLagSampler:
             if self.on_sample is not None:
                 with contextlib.suppress(Exception):  # a provisional figure for the progress line only
                     self.on_sample()
-            try:
-                st = self.plc.proc.status()
-            except (RuntimeError, OSError, ValueError):
-                continue  # respawning: the next sample will see the new process
+            st: dict = {}
+            if self.ask_plc:
+                try:
+                    st = self.plc.proc.status()
+                except (RuntimeError, OSError, ValueError):
+                    st = {}  # respawning: the next sample will see the new process
             self.samples.append({
                 "t_s": round(time.monotonic() - self._t0, 1),
                 "max_lag_s": st.get("max_lag_s"),
@@ -469,7 +522,8 @@ def reclassify(path: str) -> dict:
 
     d = json.loads(Path(path).read_text(encoding="utf-8"))
     stalls = [Stall(a, b, c, cpu) for a, b, c, cpu in d["stalls_raw"]]
-    rule = FaultRule(**d["classifier_rule"])
+    known = FaultRule.__dataclass_fields__
+    rule = FaultRule(**{k: v for k, v in d["classifier_rule"].items() if k in known})
     faults = [{k: f[k] for k in ("t_s", "code", "name", "cause")} for f in d["fault_classification"]]
     v = classify_faults(faults, stalls, rule)
     return {
@@ -505,8 +559,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--stall-threshold-ms", type=float, default=5.0,
                     help="realtime: record probe gaps longer than the 1 ms sleep plus this (default 5)")
-    ap.add_argument("--plc-lag-every-s", type=float, default=10.0,
-                    help="realtime: sample the soft-PLC's lag every S seconds (default 10; 0: off)")
+    ap.add_argument("--sample-every-s", type=float, default=10.0,
+                    help="realtime: sample the load average (and the provisional classification) every S seconds")
+    ap.add_argument("--live-json", default=None, metavar="PATH",
+                    help="realtime: rewrite PATH at each sample with the stalls and faults so far (for classify)")
+    ap.add_argument("--ask-plc-lag", action="store_true",
+                    help="realtime: also ask the soft-PLC for its lag at each sample (perturbs it: its status call "
+                    "holds its GIL ~18 ms; default: its lag only from each process's final status)")
     ap.add_argument("--json", action="store_true", help="one-line JSON (default: indented)")
     args = ap.parse_args(argv)
     if args.mode == "classify":
