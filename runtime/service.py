@@ -56,6 +56,7 @@ LIVE_SECTIONS: tuple[str, ...] = (
     "control",
     "bl_controller",
     "fuzzy",
+    "learning",
     "supervision",
     "tuning",  # the offline tools' section (fbpress tune): the runtime does not read it
 )
@@ -67,6 +68,8 @@ trace writer, log set-up).  A reload that changes one of them — or a section i
 neither list — is rejected as a whole."""
 
 _STATUS_PERIOD_S = 1.0
+SERVICE_UMASK = 0o027
+"""Bits the service always masks: no group write, nothing for others (traces 0640, directories 0750)."""
 _EXTEND_NO_WATCHDOG_S = 10.0  # start-timeout extension step when there is no watchdog
 
 
@@ -414,6 +417,27 @@ class Service:
             )
 
 
+def tighten_umask(mask: int = SERVICE_UMASK) -> tuple[int, int]:
+    """Add ``mask`` to the process umask; never loosen it.
+
+    Parameters
+    ----------
+    mask : int
+        Permission bits to mask in every file the process creates from now on.
+
+    Returns
+    -------
+    (old, new) : tuple of int
+        The umask before and after (``new = old | mask``).
+    """
+    # Reading the umask means setting one: set the tightest for that instant, so a
+    # file another thread creates meanwhile is never looser than either umask.
+    old = os.umask(0o777)
+    new = old | mask
+    os.umask(new)
+    return old, new
+
+
 def _enable_faulthandler(log) -> Any:
     """Python stacks on SIGABRT (the watchdog's kill), SIGSEGV...: to ``$LOGS_DIRECTORY/crash.log`` or stderr."""
     target: Any = sys.stderr
@@ -443,6 +467,9 @@ def run_service(
         the loop has written the safe block), so the process exits non-zero
         and ``Restart=on-failure`` applies.
     """
+    # First, before the crash log, the trace directory or any trace exists: a shell's
+    # 0022 (or 0000) would make traces world-readable when run outside the unit.
+    old_umask, umask = tighten_umask()
     logs.configure(cfg.logging.format, cfg.logging.level)
     log = structlog.get_logger("fbpress.service")
     crash_log = _enable_faulthandler(log)
@@ -456,6 +483,8 @@ def run_service(
         systemd=svc.notifier.enabled,
         watchdog_s=svc.notifier.watchdog_s,
         crash_log=getattr(crash_log, "name", "<stderr>"),
+        umask=f"{umask:04o}",
+        umask_at_start=f"{old_umask:04o}",
     )
     try:
         stats = svc.run(strokes=strokes, duration_s=duration_s)
