@@ -17,6 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from runtime.estimator import EstimatorConfig
 from runtime.fuzzy import FuzzyConfig
+from runtime.learning import LearningConfig
 from runtime.phased import PhasedPidConfig
 from runtime.profile import ProfileConfig, check_against_stages
 from runtime.stages import StageConfig
@@ -100,6 +101,9 @@ class PressConfig(BaseModel):
         "pid", description="controller for BL: the phased PID's BL gains, or the fuzzy-adaptive PID"
     )
     fuzzy: FuzzyConfig = Field(default_factory=FuzzyConfig)
+    learning: LearningConfig = Field(
+        default_factory=LearningConfig, description="stroke-to-stroke learning of a position-indexed feed-forward"
+    )
     supervision: SupervisionConfig = Field(default_factory=SupervisionConfig)
     telemetry: TelemetryConfig = Field(default_factory=TelemetryConfig)
     logging: LoggingConfig = Field(default_factory=LoggingConfig)

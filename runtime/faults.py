@@ -40,6 +40,19 @@ class FaultCode(IntEnum):
     INTERNAL = 99  # an exception inside the cycle
 
 
+class ControlFaultError(ValueError):
+    """A controller found the press unfit to go on: the loop faults with :attr:`code` (safe outputs).
+
+    A ``ValueError`` like every refusal of a controller's ``update``, so that
+    nothing was commanded; the loop publishes :attr:`code` instead of
+    ``INTERNAL``.
+    """
+
+    def __init__(self, code: FaultCode, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+
+
 DESCRIPTIONS: dict[FaultCode, str] = {
     FaultCode.NONE: "no fault",
     FaultCode.LINK_DOWN: "S7 connection lost or refused; check cable, PLC power and PUT/GET access",

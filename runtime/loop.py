@@ -37,8 +37,9 @@ import structlog
 from runtime.clock import Clock
 from runtime.config import PressConfig
 from runtime.estimator import VelocityEstimator
-from runtime.faults import FaultCode
+from runtime.faults import ControlFaultError, FaultCode
 from runtime.hardware import PressCommand, PressHardware
+from runtime.learning import build_learning
 from runtime.link import Link, LinkError, LinkProtocolError, LinkTimeoutError
 from runtime.phased import PhasedController
 from runtime.profile import RampClock, SpeedProfile
@@ -131,8 +132,10 @@ class ControlLoop:
             from runtime.fuzzy_pid import FuzzyPid
 
             bl = FuzzyPid(config.control.BL, config.fuzzy)
+        # A new config (a new part: new stage positions) starts learning afresh.
+        learning = build_learning(config.learning, config.stages, self.profile, config.control.actuators, self.period)
         # The controller reads the measured pressures from the hardware state each cycle.
-        self.controller = PhasedController(config.control, bl_controller=bl, state=self.hw.state)
+        self.controller = PhasedController(config.control, bl_controller=bl, state=self.hw.state, learning=learning)
 
     def request_reload(self, config: PressConfig) -> None:
         """Apply ``config`` at the next IDLE (between strokes), never mid-stroke."""
@@ -278,18 +281,20 @@ class ControlLoop:
             t_ramp = self.ramp.ramp_time(stage, res.time_in_stage_s, speed)
             target = self.profile.target(stage, state.position_m, t_ramp)
             try:
-                out = self.controller.update(name, target, speed, dt)
+                out = self.controller.update(name, target, speed, dt, state.position_m)
                 cmd.pump_rpm, cmd.valve_mA = out.pump_rpm, out.valve_mA
                 cmd.k_fa, cmd.k_dt, cmd.k_bl, cmd.k_fr = k_s(stage)
                 cmd.controller_active = True
                 cmd.fault_code = 0
             except ValueError as exc:
-                # Safe now; the stage machine latches FAULT on the next cycle.
+                # Safe now; the stage machine latches FAULT on the next cycle.  A controller that found the
+                # press unfit (ControlFaultError) names the fault; anything else is INTERNAL.
+                code = exc.code if isinstance(exc, ControlFaultError) else FaultCode.INTERNAL
                 self._target = 0.0
-                cmd.make_safe(FaultCode.INTERNAL)
+                cmd.make_safe(code)
                 self.controller.update(None, 0.0, 0.0, dt)
-                self._internal_fault = FaultCode.INTERNAL
-                self.log.error("controller_error", error=str(exc), stage=stage.name)
+                self._internal_fault = code
+                self.log.error("controller_error", error=str(exc), stage=stage.name, fault_code=int(code))
             else:
                 self._target = target
         else:
@@ -371,11 +376,14 @@ class ControlLoop:
             # span to the writer only once that record is committed.
             self._stroke_done = (self.stats.strokes, self._stroke_first)
             self._stroke_first = -1
+            self.controller.end_stroke(completed=True)
             if self._pending_config is not None:
                 self._reload_now()
             # Between strokes: young-generation collection only, never mid-stroke.
             gc.collect(0)
         elif dst in (Stage.FAULT, Stage.HALT):
+            if self._stroke_first >= 0:
+                self.controller.end_stroke(completed=False)
             self._stroke_first = -1
             self.stats.faults.append((self.inputs.t_s, int(res.fault_code), res.cause))
         elif dst == Stage.IDLE and self._pending_config is not None:

@@ -56,6 +56,7 @@ from typing import Literal, Protocol, runtime_checkable
 import structlog
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from runtime.learning import StrokeLearning
 from runtime.pid import Pid, PidConfig, PidGains
 from runtime.pressure_terms import (
     CompressionFeedforward,
@@ -64,6 +65,8 @@ from runtime.pressure_terms import (
     PressureFeedback,
     PressureFeedbackConfig,
 )
+from runtime.pump_hold import PumpHold, PumpHoldConfig
+from runtime.supply_compensation import SupplyCompensation, SupplyCompensationConfig
 
 __all__ = [
     "PAPER_TABLE4",
@@ -306,6 +309,12 @@ class PhasedPidConfig(BaseModel):
     compression_feedforward: CompressionFeedforwardConfig = Field(
         default_factory=CompressionFeedforwardConfig, description="BL: YB1 flow for the main oil's compression"
     )
+    supply_compensation: SupplyCompensationConfig = Field(
+        default_factory=SupplyCompensationConfig, description="BL: YB1 command scaled by √(Δp_nominal/Δp)"
+    )
+    pump_hold: PumpHoldConfig = Field(
+        default_factory=PumpHoldConfig, description="BL: P1 keeps the fast cylinders carrying the slide"
+    )
 
     @model_validator(mode="after")
     def _limits_within_actuators(self) -> PhasedPidConfig:
@@ -366,6 +375,7 @@ class PressureState(Protocol):
 
     fast_pressure_Pa: float
     main_pressure_Pa: float
+    supply_pressure_Pa: float
 
 
 @dataclass(slots=True)
@@ -389,6 +399,9 @@ class PhasedController:
         Where the measured pressures are read each cycle (the loop passes the
         hardware layer's ``PressState``).  None: the pressure terms are
         inactive (the plain phased PID).
+    learning : StrokeLearning, optional
+        Stroke-to-stroke learning: its position-indexed feed-forward is added
+        to the model feed-forward (needs ``position_m`` in :meth:`update`).
 
     Attributes
     ----------
@@ -413,6 +426,7 @@ class PhasedController:
         "_comp",
         "_dirty",
         "_fb",
+        "_hold",
         "_leak",
         "_pre_gain",
         "_pre_on",
@@ -420,11 +434,13 @@ class PhasedController:
         "_rpm_per_m3_s",
         "_stage",
         "_state",
+        "_supply",
         "_valve_bias",
         "_valve_gain",
         "config",
         "controllers",
         "feedforward",
+        "learning",
         "outputs",
         "preloading",
         "pressure_rpm",
@@ -435,8 +451,10 @@ class PhasedController:
         config: PhasedPidConfig,
         bl_controller: StageController | None = None,
         state: PressureState | None = None,
+        learning: StrokeLearning | None = None,
     ) -> None:
         self.config = config
+        self.learning = learning
         self.controllers: dict[str, StageController] = {
             "FA": Pid(config.FA),
             "DT": Pid(config.DT),
@@ -471,11 +489,32 @@ class PhasedController:
             if (on and config.compression_feedforward.enabled)
             else None
         )
+        self._supply = (
+            SupplyCompensation(config.supply_compensation, a.valve_bias_mA)
+            if (on and config.supply_compensation.enabled)
+            else None
+        )
+        self._hold = (
+            PumpHold(
+                config.pump_hold,
+                a.hold_up_Pa,
+                a.hold_down_Pa,
+                self._rpm_per_m3_s * a.fast_cylinder_area_m2,
+                a.pump_max_rpm,
+                _PUMP_SLEW_RPM_S,
+            )
+            if (on and config.pump_hold.enabled)
+            else None
+        )
         self._pre_on = on and config.preload.enabled
         self._pre_p = a.hold_up_Pa + config.preload.margin_Pa
         self._pre_gain = config.preload.gain_rpm_per_Pa
         if not on and (
-            config.pressure_feedback.enabled or config.preload.enabled or config.compression_feedforward.enabled
+            config.pressure_feedback.enabled
+            or config.preload.enabled
+            or config.compression_feedforward.enabled
+            or config.supply_compensation.enabled
+            or config.pump_hold.enabled
         ):
             log.info("pressure_terms_inactive", reason="no state interface given")
         self._stage: str | None = None
@@ -508,7 +547,9 @@ class PhasedController:
             raise ValueError(f"PhasedController.update: state.{name} must be finite, got {p!r}")
         return p
 
-    def update(self, stage: str | None, target_m_s: float, speed_m_s: float, dt: float) -> Outputs:
+    def update(
+        self, stage: str | None, target_m_s: float, speed_m_s: float, dt: float, position_m: float = math.nan
+    ) -> Outputs:
         """One control cycle.
 
         Parameters
@@ -521,6 +562,9 @@ class PhasedController:
             Estimated slide speed [m/s].
         dt : float
             Measured period since the previous cycle [s].
+        position_m : float, optional
+            Slide position [m]; the learnt feed-forward needs it (with
+            ``learning`` and a NaN position the learning sits this cycle out).
 
         Returns
         -------
@@ -535,6 +579,8 @@ class PhasedController:
             faults and calls :meth:`safe`).
         """
         if stage is None:
+            if self.learning is not None:
+                self.learning.idle()
             return self.safe()
         ctl = self.controllers.get(stage)
         if ctl is None:
@@ -546,20 +592,33 @@ class PhasedController:
                 f"PhasedController.update: target_m_s and speed_m_s must be finite, got {target_m_s!r}, {speed_m_s!r}"
             )
         pump = stage != "BL"
-        p_f = p_m = 0.0
+        p_f = p_m = p_s = 0.0
         # read (and check) the pressures the active terms use, before anything changes
         if pump:
-            if self._fb is not None or self._pre_on:
+            if self._fb is not None or self._pre_on or self._hold is not None:
                 p_f = self._pressure("fast_pressure_Pa")
-        elif self._comp is not None:
-            p_m = self._pressure("main_pressure_Pa")
+        else:
+            if self._comp is not None or self._supply is not None:
+                p_m = self._pressure("main_pressure_Pa")
+            if self._supply is not None:
+                p_s = self._pressure("supply_pressure_Pa")
+            if self._hold is not None:
+                p_f = self._pressure("fast_pressure_Pa")
         out = self.outputs
         ff = self.feedforward_for(stage, target_m_s)
+        lrn = self.learning
+        if lrn is not None:
+            if _isfinite(position_m):
+                ff += lrn.step(stage, position_m, target_m_s - speed_m_s)
+            else:
+                lrn.idle()
         prev = self._stage
         entering = stage != prev
         same_actuator = entering and prev is not None and (prev != "BL") == pump
         self._dirty = True  # from here on a controller may have changed
         if pump:
+            if entering and prev == "BL" and self._hold is not None:
+                self._hold.check_release(p_f)  # raises before anything is commanded: the loop faults safe
             u = self._pump_cycle(stage, ctl, target_m_s, speed_m_s, dt, ff, p_f, entering, same_actuator)
             out.pump_rpm = u
             out.valve_mA = 0.0
@@ -568,16 +627,30 @@ class PhasedController:
                 self._hand_over(ctl, target_m_s, speed_m_s)
                 if self._comp is not None:
                     self._comp.reset(p_m)
+                if self._supply is not None:
+                    self._supply.reset(p_s, p_m)
+                if self._hold is not None:
+                    self._hold.reset(out.pump_rpm)
             if self._comp is not None:
                 ff += self._valve_gain * self._comp.update(p_m, dt)
             u = ctl.update(target_m_s, speed_m_s, dt, ff)
+            if self._supply is not None:
+                # the PID and the feed-forward speak nominal-Δp current (a flow demand); the valve gets the
+                # current that delivers it at the measured drop
+                self._supply.update(p_s, p_m, dt)
+                u = self._supply.apply(u, self.config.BL.output_max, dt)
             self.pressure_rpm = 0.0
             out.valve_mA = u
-            out.pump_rpm = 0.0
+            out.pump_rpm = self._hold.update(target_m_s, p_f, dt) if self._hold is not None else 0.0
         # committed only once the controller has produced a value
         self._stage = stage
         self.feedforward = ff
         return out
+
+    def end_stroke(self, completed: bool) -> None:
+        """A stroke ended (``completed``, or cut by a fault): the learning updates or drops it."""
+        if self.learning is not None:
+            self.learning.end_stroke(completed)
 
     def _hand_over(self, ctl: StageController, target: float, speed: float) -> None:
         """Start ``ctl`` after an actuator change or from rest (nothing carried over)."""

@@ -199,10 +199,13 @@ def test_a_controller_error_latches_fault(tmp_path):
     real = h.loop.controller
 
     class Broken:
-        def update(self, stage, target, speed, dt):
+        def update(self, stage, target, speed, dt, position_m=float("nan")):
             if stage is not None:
                 raise ValueError("speed_m_s: not finite")
-            return real.update(stage, target, speed, dt)
+            return real.update(stage, target, speed, dt, position_m)
+
+        def end_stroke(self, completed):
+            real.end_stroke(completed)
 
     h.loop.controller = Broken()
     h.ticks(2)
@@ -211,3 +214,42 @@ def test_a_controller_error_latches_fault(tmp_path):
     h.ticks(50)
     assert h.stage == Stage.FAULT and h.loop.machine.fault_code == FaultCode.INTERNAL
     _assert_safe(h.plc_command())
+
+
+def test_a_control_fault_is_published_with_its_own_code(tmp_path):
+    """A controller that finds the press unfit (ControlFaultError) faults with that code, not INTERNAL."""
+    from runtime.faults import ControlFaultError
+
+    h = Harness(tmp_path)
+    assert h.until(lambda: h.stage == Stage.FA, max_s=1.0)
+    real = h.loop.controller
+
+    class Unfit:
+        def update(self, stage, target, speed, dt, position_m=float("nan")):
+            if stage is not None:
+                raise ControlFaultError(FaultCode.BACKPRESSURE_TIMEOUT, "fast pressure not built")
+            return real.update(stage, target, speed, dt, position_m)
+
+        def end_stroke(self, completed):
+            real.end_stroke(completed)
+
+    h.loop.controller = Unfit()
+    h.ticks(1)
+    cmd = h.plc_command()
+    _assert_safe(cmd)
+    assert cmd.fault_code == int(FaultCode.BACKPRESSURE_TIMEOUT)
+    h.loop.controller = real
+    h.ticks(50)
+    assert h.stage == Stage.FAULT and h.loop.machine.fault_code == FaultCode.BACKPRESSURE_TIMEOUT
+
+
+def test_learning_learns_from_completed_strokes_and_a_reload_starts_afresh(tmp_path):
+    h = Harness(tmp_path, learning={"enabled": True})
+    lrn = h.loop.controller.learning
+    assert lrn is not None and all(t.is_zero for t in lrn.tables.values())
+    assert h.until(lambda: h.loop.stats.strokes == 2, max_s=8.0)
+    assert lrn.strokes_learnt == 2 and lrn.strokes_rejected == 0
+    assert not any(t.is_zero for t in lrn.tables.values())
+    h.loop.request_reload(h.cfg.model_copy(deep=True))  # a new config (a new part): new, empty tables
+    assert h.until(lambda: h.loop.controller.learning is not lrn, max_s=2.0)
+    assert all(t.is_zero for t in h.loop.controller.learning.tables.values())

@@ -1,0 +1,201 @@
+"""Supply-pressure compensation of YB1: flow that does not jump when the source switches stage.
+
+A servo valve's flow is ``q = Q_N·y·√(Δp/Δp_N)``, with ``Δp = p_s − p_m`` the
+drop across the metering edge (supply minus main pressure).  The five-stage
+accumulator source switches up whenever ``p_k − p_m`` falls below 15 bar, and
+each switch roughly doubles ``Δp`` within ~10 ms: at a fixed current the flow,
+and the BL speed, jump by ×1.9–2.2.  A speed loop behind a 25 Hz valve cannot
+react in that time; the measured pressures can.  Dividing the spool opening by
+``√(Δp/Δp_nom)`` — the valve's own flow equation — makes the current a *flow
+demand*: the feed-forward's valve line and the PID's gain then hold at every
+supply stage as they do at ``Δp_nom``, where the line was measured.
+
+``i = i_0 + (i_cmd − i_0)·s``,  ``s = clip(√(Δp_nom / max(Δp̂, Δp_min)), s_min, s_max)``
+
+with ``i_0`` the feed-forward's zero-speed current (the valve's dead band) and
+``Δp̂ = p_s + τ_s·ṗ_s − p_m,f`` the drop the valve is about to see: the inlet
+pressure ``p_s`` follows the newly selected accumulator as a first-order lag
+``τ_s`` (≈ 10 ms), so ``p_s + τ_s·ṗ_s`` is where it is heading — at a stage
+switch the spool, which needs ≈ 15 ms to close half-way, is sent there at
+once instead of chasing the pressure; ``p_m,f`` is the main pressure through a
+first-order filter (its oil column rings at ≈ 90 Hz; the valve follows 25 Hz).
+The scale is bounded so that a
+wrong pressure reading cannot more than triple or cut to a third what the
+speed loop asks for.  Not in the paper (its model holds Δp with a pressure
+compensator in series with YB1, which this press does not have by default).
+Pure Python floats, no allocation per cycle.
+"""
+
+from __future__ import annotations
+
+import math
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+__all__ = ["SupplyCompensation", "SupplyCompensationConfig"]
+
+
+class SupplyCompensationConfig(BaseModel):
+    """BL: scale the YB1 command by √(Δp_nominal/Δp) across the valve (supply minus main pressure)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    enabled: bool = Field(
+        False,
+        description="scale the BL valve command (feed-forward and PID alike) by √(nominal_drop_Pa/Δp), Δp = "
+        "supply − main pressure, so that the source's stage switches stop disturbing the flow",
+    )
+    nominal_drop_Pa: float = Field(
+        55e5,
+        gt=0.0,
+        allow_inf_nan=False,
+        description="pressure drop across YB1 at which the feed-forward's valve line was measured [Pa] (the "
+        "no-load BL of the bundled plant: stage 1 charged, ≈ 55 bar)",
+    )
+    min_drop_Pa: float = Field(
+        2e5,
+        gt=0.0,
+        allow_inf_nan=False,
+        description="smallest Δp used in the scale [Pa]: below it (source nearly exhausted) the scale stays at "
+        "its value for this drop, bounded by max_scale",
+    )
+    min_scale: float = Field(
+        0.33, gt=0.0, le=1.0, allow_inf_nan=False, description="lower bound of the scale (high supply pressure)"
+    )
+    max_scale: float = Field(
+        3.0, ge=1.0, le=10.0, allow_inf_nan=False, description="upper bound of the scale (low pressure drop)"
+    )
+    filter_s: float = Field(
+        0.002,
+        ge=0.0,
+        le=1.0,
+        allow_inf_nan=False,
+        description="first-order filter on the main pressure in the drop [s] (0 = none)",
+    )
+
+    supply_lag_s: float = Field(
+        0.010,
+        ge=0.0,
+        le=0.1,
+        allow_inf_nan=False,
+        description="time constant of the valve inlet pressure behind the source [s]: after a stage switch the "
+        "inlet rises as a first-order lag, so its final value is predicted as p_s + supply_lag_s·dp_s/dt and the "
+        "valve is set for it at once (the spool needs ≈ 15 ms to close half-way: waiting for the pressure loses "
+        "the race); 0 = no prediction",
+    )
+
+    spool_lead_s: float = Field(
+        0.006,
+        ge=0.0,
+        le=0.05,
+        allow_inf_nan=False,
+        description="lead time constant T1 of a lead-lag (1 + T1·s)/(1 + T2·s) on the compensated current [s] "
+        "(YB1's spool is a 25 Hz, ζ 0.7 second-order lag, 2ζ/ω ≈ 9 ms; 6 ms with T2 = 2 ms tracked best on the "
+        "plant); 0 = off",
+    )
+    spool_lag_s: float = Field(
+        0.002,
+        gt=0.0,
+        le=0.05,
+        allow_inf_nan=False,
+        description="lag time constant T2 of that lead-lag [s] (T1/T2 bounds its high-frequency gain)",
+    )
+
+    @model_validator(mode="after")
+    def _drop_order(self) -> SupplyCompensationConfig:
+        if self.min_drop_Pa >= self.nominal_drop_Pa:
+            raise ValueError(
+                f"min_drop_Pa ({self.min_drop_Pa}) must be below nominal_drop_Pa ({self.nominal_drop_Pa})"
+            )
+        return self
+
+
+class SupplyCompensation:
+    """The scale ``s`` of the YB1 command from the measured supply and main pressures.
+
+    Parameters
+    ----------
+    config : SupplyCompensationConfig
+        Nominal drop, bounds, filter.
+    bias_mA : float
+        The current left unscaled (the feed-forward's zero-speed current: the
+        valve's dead band passes no flow at any pressure).
+
+    Attributes
+    ----------
+    scale : float
+        The last scale (1 before the first update).
+    drop_Pa : float
+        The predicted pressure drop ``Δp̂`` of the last update.
+    """
+
+    __slots__ = (
+        "_bias",
+        "_lag",
+        "_ll_in",
+        "_ll_out",
+        "_max",
+        "_min",
+        "_min_drop",
+        "_nom",
+        "_pm",
+        "_ps",
+        "_tf",
+        "config",
+        "drop_Pa",
+        "scale",
+    )
+
+    def __init__(self, config: SupplyCompensationConfig, bias_mA: float) -> None:
+        self.config = config
+        self._bias = bias_mA
+        self._nom = config.nominal_drop_Pa
+        self._min_drop = config.min_drop_Pa
+        self._min = config.min_scale
+        self._max = config.max_scale
+        self._tf = config.filter_s
+        self._lag = config.supply_lag_s
+        self._ll_in = self._ll_out = math.nan
+        self.reset(config.nominal_drop_Pa, 0.0)
+
+    def reset(self, supply_Pa: float, main_Pa: float) -> None:
+        """Restart at the measured pressures (stage entry: no lag, no rate on the first cycle)."""
+        self._ps = supply_Pa
+        self._pm = main_Pa
+        self.drop_Pa = supply_Pa - main_Pa
+        self.scale = self._scale(self.drop_Pa)
+        self._ll_in = self._ll_out = math.nan
+
+    def _scale(self, drop: float) -> float:
+        s = math.sqrt(self._nom / max(drop, self._min_drop))
+        return min(max(s, self._min), self._max)
+
+    def update(self, supply_Pa: float, main_Pa: float, dt: float) -> float:
+        """Advance one cycle; return the scale (inputs checked by the caller)."""
+        tf = self._tf
+        # backward-Euler low-pass: stable for any dt
+        pm = (tf * self._pm + dt * main_Pa) / (tf + dt)
+        self._pm = pm
+        ps_final = supply_Pa + self._lag * (supply_Pa - self._ps) / dt
+        self._ps = supply_Pa
+        d = ps_final - pm
+        self.drop_Pa = d
+        s = self._scale(d)
+        self.scale = s
+        return s
+
+    def apply(self, current_mA: float, valve_max_mA: float, dt: float = 0.0) -> float:
+        """The compensated current: the part above the bias scaled, spool lead applied, clamped to 0..valve_max_mA."""
+        b = self._bias
+        i = b + (current_mA - b) * self.scale if current_mA > b else current_mA
+        t1 = self.config.spool_lead_s
+        if t1 > 0.0 and dt > 0.0:
+            t2 = self.config.spool_lag_s
+            if self._ll_in != self._ll_in:  # NaN: first cycle
+                self._ll_in = self._ll_out = i
+            # backward Euler of (1 + T1 s)/(1 + T2 s)
+            y = (t2 * self._ll_out + dt * i + t1 * (i - self._ll_in)) / (t2 + dt)
+            self._ll_in = i
+            self._ll_out = y
+            i = y
+        return min(max(i, 0.0), valve_max_mA)
