@@ -25,14 +25,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
+
 from hil_sim.bench_runner import (
     CONTROLLERS,
+    LEARNING_CONTROLLERS,
+    PAPER_CONTROLLERS,
     Attempt,
     ControllerRun,
     ControllerUnavailableError,
     controller_config,
     run_lockstep,
     run_realtime,
+    strokes_for,
 )
 
 __all__ = ["CONTROLLERS", "BenchError", "BenchOptions", "run_bench"]
@@ -60,6 +65,9 @@ class BenchOptions:
         Simulated clock in this process, or the soft-PLC in its own process over S7.
     plant : Path, optional
         Plant TOML; None = built-in defaults (identical to ``config/plant.toml``).
+    parts : sequence of Path
+        Part files (``config/parts/*.toml``) merged over the plant, in order;
+        the merged plant is written to ``plant-merged.toml`` in ``out`` and run.
     config : Path, optional
         Runtime TOML; None = built-in defaults (identical to ``config/press.toml``).
     out : Path
@@ -76,11 +84,30 @@ class BenchOptions:
     strokes: int = 3
     mode: Mode = "lockstep"
     plant: Path | None = None
+    parts: Sequence[Path] = ()
     config: Path | None = None
     out: Path = Path("bench-out")
     seed: int = 0
     progress: bool = True
     plots: bool = True
+
+
+def _merged_plant(opts: BenchOptions) -> Path:
+    """The plant with the part files merged, written as one TOML (what ran, kept with the results)."""
+    import tomlkit
+
+    from hil_sim.plant import load_plant_config
+
+    cfg = load_plant_config(opts.plant, overrides=list(opts.parts))
+
+    def _drop_none(x: Any) -> Any:
+        return {k: _drop_none(v) for k, v in x.items() if v is not None} if isinstance(x, dict) else x
+
+    opts.out.mkdir(parents=True, exist_ok=True)
+    path = opts.out / "plant-merged.toml"
+    head = f"# fbpress bench: plant {opts.plant or '(built-in defaults)'} + parts {', '.join(map(str, opts.parts))}\n"
+    path.write_text(head + tomlkit.dumps(_drop_none(cfg.model_dump(mode="json"))))
+    return path
 
 
 def _validate(opts: BenchOptions):
@@ -103,6 +130,11 @@ def _validate(opts: BenchOptions):
         load_plant_config(opts.plant)
     except ValueError as exc:  # PlantConfigError names file and key
         raise BenchError(f"--plant: {exc}") from None
+    if opts.parts:
+        try:
+            load_plant_config(opts.plant, overrides=list(opts.parts))
+        except (ValueError, OSError) as exc:
+            raise BenchError(f"--part: {exc}") from None
     if opts.out.exists() and not opts.out.is_dir():
         raise BenchError(f"--out: {opts.out} exists and is not a directory")
     return config
@@ -145,8 +177,11 @@ def run_bench(opts: BenchOptions, *, log=None) -> dict[str, Any]:
     if opts.progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(runnable) * opts.strokes, unit="stroke", desc="bench", leave=False)
+        bar = tqdm(total=sum(strokes_for(n, opts.strokes) for n in runnable), unit="stroke", desc="bench", leave=False)
 
+    plant = opts.plant
+    if opts.parts:
+        plant = _merged_plant(opts)
     runs: list[ControllerRun] = []
     wall0 = time.perf_counter()
     try:
@@ -160,10 +195,11 @@ def run_bench(opts: BenchOptions, *, log=None) -> dict[str, Any]:
                     bar.set_postfix_str(f"stroke {a.number}: {a.outcome}")
 
             run = run_lockstep if opts.mode == "lockstep" else run_realtime
-            r = run(config, name, opts.strokes, plant=opts.plant, seed=opts.seed, on_attempt=on_attempt)
+            n = strokes_for(name, opts.strokes)
+            r = run(config, name, n, plant=plant, seed=opts.seed, on_attempt=on_attempt)
             if bar is not None:
                 # strokes the bench gave up on still count as done for the bar
-                bar.update(max(0, opts.strokes - len(r.attempts)))
+                bar.update(max(0, n - len(r.attempts)))
             runs.append(r)
     finally:
         if bar is not None:
@@ -186,25 +222,26 @@ def run_bench(opts: BenchOptions, *, log=None) -> dict[str, Any]:
             p = bench_report.write_trace_csv(out / f"{r.controller}-stroke{a.number}.csv", cols)
             traces[r.controller].append(str(p))
 
-    plots: list[str] = []
     json_path = out / "bench.json"
     table_path = out / "table9.md"
     settings = {
         "mode": opts.mode,
         "strokes_requested": opts.strokes,
         "controllers_requested": wanted,
-        "plant": str(opts.plant) if opts.plant else "built-in defaults (= config/plant.toml)",
+        "plant": (str(opts.plant) if opts.plant else "built-in defaults (= config/plant.toml)")
+        + (f" + part {', '.join(map(str, opts.parts))} (merged: {plant})" if opts.parts else ""),
+        "parts": [str(p) for p in opts.parts],
         "config": str(opts.config) if opts.config else "built-in defaults (= config/press.toml)",
         "seed": opts.seed,
         "wall_s": wall,
         "json": str(json_path),
     }
-    if opts.plots and runs:
-        plots = _plots(runs, strokes_cols, out, opts.mode, bench_plots, bench_report)
-
     doc = bench_report.build_document(
-        runs, unavailable, settings=settings, traces=traces, plots=plots, table_path=str(table_path)
+        runs, unavailable, settings=settings, traces=traces, plots=[], table_path=str(table_path)
     )
+    if opts.plots and runs:
+        # the plots read the figures (issue 10's per-stroke rms), the document then lists them
+        doc["plots"] = _plots(runs, strokes_cols, out, opts.mode, bench_plots, bench_report, doc)
     import json
 
     bench_report.write_text(json_path, json.dumps(doc, indent=1, allow_nan=False) + "\n")
@@ -212,15 +249,17 @@ def run_bench(opts: BenchOptions, *, log=None) -> dict[str, Any]:
     return doc
 
 
-def _pick(run: ControllerRun, strokes: list[dict]) -> tuple[int, dict] | None:
-    # The first completed stroke (the figure shows a stroke, not a fault), else the first attempted.
-    for i, a in enumerate(run.attempts):
-        if a.outcome == "completed" and len(strokes[i]["t_s"]):
+def _pick(run: ControllerRun, strokes: list[dict], last: bool = False) -> tuple[int, dict] | None:
+    # The first completed stroke (the figure shows a stroke, not a fault), else the first attempted;
+    # ``last``: the last completed one (a learning row, after it learnt).
+    order = range(len(run.attempts) - 1, -1, -1) if last else range(len(run.attempts))
+    for i in order:
+        if run.attempts[i].outcome == "completed" and len(strokes[i]["t_s"]):
             return i, strokes[i]
     return (0, strokes[0]) if strokes and len(strokes[0]["t_s"]) else None
 
 
-def _plots(runs, strokes_cols, out: Path, mode: str, bench_plots, bench_report) -> list[str]:
+def _plots(runs, strokes_cols, out: Path, mode: str, bench_plots, bench_report, doc=None) -> list[str]:
     from hil_sim.bench_metrics import contact_time
     from runtime.profile import SpeedProfile
     from runtime.stages import Stage
@@ -229,7 +268,7 @@ def _plots(runs, strokes_cols, out: Path, mode: str, bench_plots, bench_report) 
     numbers: dict[str, int] = {}
     contact: dict[str, float | None] = {}
     for r in runs:
-        p = _pick(r, strokes_cols[r.controller])
+        p = _pick(r, strokes_cols[r.controller], last=r.controller in LEARNING_CONTROLLERS)
         if p is None:
             continue
         i, cols = p
@@ -237,12 +276,28 @@ def _plots(runs, strokes_cols, out: Path, mode: str, bench_plots, bench_report) 
         numbers[r.controller] = r.attempts[i].number
         contact[r.controller] = contact_time(cols["t_s"], cols["stage"], cols["true_position_m"], r.contact_position_m)
     paths: list[str] = []
-    if chosen:
-        which = ", ".join(f"{k} stroke {v}" for k, v in numbers.items())
-        paths.append(str(bench_plots.plot_fig17(chosen, out / "fig17-speed-displacement.png", f"{mode}; {which}")))
+    paper = {k: v for k, v in chosen.items() if k in PAPER_CONTROLLERS}
+    if paper:
+        which = ", ".join(f"{k} stroke {numbers[k]}" for k in paper)
+        paths.append(str(bench_plots.plot_fig17(paper, out / "fig17-speed-displacement.png", f"{mode}; {which}")))
     bl = {k: v for k, v in chosen.items() if k in ("pid", "fuzzy")}
     if bl:
         target = SpeedProfile(runs[0].config.profile).plateau(Stage.BL)
         which = ", ".join(f"{k} stroke {numbers[k]}" for k in bl)
         paths.append(str(bench_plots.plot_fig20(bl, contact, out / "fig20-bl-load.png", target, f"{mode}; {which}")))
+    rows = ((doc or {}).get("beyond_paper") or {}).get("rows") or {}
+    if "fuzzy" in chosen and "best" in chosen and "best" in rows:
+        target = SpeedProfile(runs[0].config.profile).plateau(Stage.BL)
+        fz = doc["controllers"]["fuzzy"]["per_stroke"]
+        fz_rms = [s["stroke_rms_mm_s"] for s in fz if s["outcome"] == "completed" and s["stroke_rms_mm_s"] is not None]
+        ref = float(np.median(fz_rms)) if fz_rms else None
+        which = f"fuzzy stroke {numbers['fuzzy']}, best stroke {numbers['best']}"
+        paths.append(
+            str(
+                bench_plots.plot_beyond(
+                    chosen["fuzzy"], chosen["best"], contact, rows["best"]["per_stroke"], ref,
+                    out / "beyond-best-vs-fuzzy.png", target, f"{mode}; {which}",
+                )
+            )
+        )
     return paths

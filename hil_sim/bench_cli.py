@@ -11,7 +11,7 @@ import json
 import sys
 from pathlib import Path
 
-_CONTROLLER_CHOICES = ("open-loop", "pid", "fuzzy", "all")
+_CONTROLLER_CHOICES = ("open-loop", "pid", "fuzzy", "prebuild", "supply", "ilc", "best", "paper", "all")
 
 
 def _strokes(text: str) -> int:
@@ -57,13 +57,15 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     from hil_sim.bench import BenchError, BenchOptions, run_bench
     from hil_sim.bench_report import summary
-    from hil_sim.bench_runner import CONTROLLERS
+    from hil_sim.bench_runner import CONTROLLERS, PAPER_CONTROLLERS
 
+    groups = {"all": CONTROLLERS, "paper": PAPER_CONTROLLERS}
     opts = BenchOptions(
-        controllers=CONTROLLERS if args.controller == "all" else (args.controller,),
+        controllers=groups.get(args.controller, (args.controller,)),
         strokes=args.strokes,
         mode="realtime" if args.realtime else "lockstep",
         plant=Path(args.plant) if args.plant else None,
+        parts=tuple(Path(p) for p in args.part),
         config=Path(args.config) if args.config else None,
         out=Path(args.out),
         seed=args.seed,
@@ -95,7 +97,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "(ours beside the paper's), a JSON of every figure, per-stroke CSV traces and Fig. 17/20-style plots.",
     )
     p.add_argument(
-        "--controller", choices=_CONTROLLER_CHOICES, default="all", help="controller(s) to run (default all)"
+        "--controller",
+        choices=_CONTROLLER_CHOICES,
+        default="all",
+        help="controller(s) to run: one, 'paper' (open-loop, pid, fuzzy) or 'all' (default; adds prebuild, supply, "
+        "ilc and best, issue 10 — the learning rows run at least 10 strokes)",
     )
     p.add_argument("--strokes", type=_strokes, default=3, metavar="N", help="strokes per controller (default 3)")
     mode = p.add_mutually_exclusive_group()
@@ -106,6 +112,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="soft-PLC in its own process, runtime over S7 on the wall clock, as in production",
     )
     p.add_argument("--plant", metavar="FILE", help="plant TOML (default: built-in, = config/plant.toml)")
+    p.add_argument(
+        "--part",
+        metavar="FILE",
+        action="append",
+        default=[],
+        help="part file merged over the plant (config/parts/*.toml; repeatable)",
+    )
     p.add_argument("--config", metavar="FILE", help="runtime TOML (default: built-in, = config/press.toml)")
     p.add_argument("--out", metavar="DIR", default="bench-out", help="output directory (default ./bench-out)")
     p.add_argument("--json", action="store_true", help="print the JSON document on stdout (summary on stderr)")

@@ -143,3 +143,78 @@ def plot_fig20(
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
+
+
+def plot_beyond(
+    fuzzy: dict[str, np.ndarray],
+    best: dict[str, np.ndarray],
+    contact_t_s: dict[str, float | None],
+    per_stroke: dict[str, list],
+    fuzzy_stroke_rms_mm_s: float | None,
+    path: Path,
+    target_m_s: float,
+    title: str = "",
+) -> Path:
+    """Issue 10: ``best`` against ``fuzzy`` — (a) BL around contact, (b) FR, (c) the learning over strokes.
+
+    Parameters
+    ----------
+    fuzzy, best : dict
+        One stroke's columns each (``best``: its last completed stroke, after learning).
+    contact_t_s : dict
+        ``"fuzzy"``/``"best"`` → tool contact within that stroke.
+    per_stroke : dict
+        ``best``'s per-stroke rms (``stroke``, ``stroke_rms_mm_s``, ``BL_load``, ``FR``), as in the JSON.
+    fuzzy_stroke_rms_mm_s : float, optional
+        The fuzzy row's median whole-stroke rms (a reference line in panel c).
+    path : Path
+        PNG to write.
+    target_m_s : float
+        The BL plateau.
+    title : str
+        Added to the figure title.
+    """
+    plt = _pyplot()
+    fig, (ax_a, ax_b, ax_c) = plt.subplots(3, 1, figsize=(10, 10))
+    styles = {"fuzzy": {"color": "tab:green", "lw": 0.9, "ls": "--"}, "best": {"color": "tab:purple", "lw": 1.3}}
+    labels = {"fuzzy": "fuzzy-adaptive PID (paper)", "best": "best (pump hold + supply comp. + learning)"}
+    for name, tr in (("fuzzy", fuzzy), ("best", best)):
+        t = tr["t_s"]
+        tc = contact_t_s.get(name)
+        bl = np.flatnonzero(tr["stage"] == int(Stage.BL))
+        if tc is not None and bl.size:
+            a, end = int(np.searchsorted(t, tc - 0.05)), int(bl[-1]) + 1
+            ax_a.plot(t[a:end] - tc, tr["speed_true_m_s"][a:end] * 1e3, label=labels[name], **styles[name])
+        fr = np.flatnonzero(tr["stage"] == int(Stage.FR))
+        if fr.size:
+            ax_b.plot(t[fr] - t[fr[0]], tr["speed_true_m_s"][fr] * 1e3, label=labels[name], **styles[name])
+            ax_b.plot(t[fr] - t[fr[0]], tr["target_m_s"][fr] * 1e3, color="k", lw=0.6, ls=":")
+    ax_a.axhline(target_m_s * 1e3, color="k", ls="--", lw=0.8)
+    ax_a.set_ylim(-10.0, 40.0)
+    ax_a.set_xlabel("time from tool contact, s")
+    ax_a.set_ylabel("slide speed, mm/s")
+    ax_a.set_title("(a) BL under load (axis clipped at 40 mm/s: the breakthrough jump is off scale)", fontsize=9)
+    ax_b.set_xlabel("time from FR entry, s")
+    ax_b.set_ylabel("slide speed, mm/s")
+    ax_b.set_title("(b) FR: release, descent with the ejection pulse, landing (dotted: target)", fontsize=9)
+    n = per_stroke.get("stroke", [])
+    for key, style in (("stroke_rms_mm_s", "o-"), ("BL_load", "s-"), ("FR", "^-")):
+        vals = [np.nan if v is None else v for v in per_stroke.get(key, [])]
+        if vals:
+            ax_c.plot(n, vals, style, label=f"best: {'whole stroke' if key == 'stroke_rms_mm_s' else key}")
+    if fuzzy_stroke_rms_mm_s is not None:
+        ax_c.axhline(fuzzy_stroke_rms_mm_s, color="tab:green", ls="--", lw=0.9, label="fuzzy: whole stroke")
+    ax_c.set_yscale("log")
+    ax_c.set_xlabel("stroke")
+    ax_c.set_ylabel("rms speed error, mm/s")
+    ax_c.set_title("(c) learning: rms error per stroke (whole stroke without breakthrough → BL end)", fontsize=9)
+    for ax in (ax_a, ax_b, ax_c):
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
+    head = "Beyond the paper (issue 10): best against the paper's fuzzy-adaptive PID"
+    fig.suptitle(head + (f" — {title}" if title else ""))
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path

@@ -14,7 +14,14 @@ from typing import Any
 import numpy as np
 
 from hil_sim.bench_metrics import ALL_KEYS, aggregate, stage_dict, stroke_figures
-from hil_sim.bench_runner import CONTROLLERS, DESCRIPTIONS, ControllerRun, loop_figures
+from hil_sim.bench_runner import (
+    BEYOND_CONTROLLERS,
+    CONTROLLERS,
+    DESCRIPTIONS,
+    LEARNING_CONTROLLERS,
+    ControllerRun,
+    loop_figures,
+)
 from runtime.profile import SpeedProfile
 from runtime.stages import Stage
 
@@ -87,6 +94,12 @@ RATIO_STAGES: tuple[str, ...] = ("FA", "DT", "BL", "BL_blank", "BL_noload", "BL_
 ACCEPTANCE_STAGES: tuple[str, ...] = ("FA", "DT", "BL")
 ACCEPTANCE_RATIO = 3.0
 
+CONVERGED_STROKES = 3
+"""A learning row's stage figures are the median over its last this many completed strokes (after learning)."""
+
+LEARNING_KEYS: tuple[str, ...] = ("FA", "DT", "BL_load", "FR")
+"""Stages whose per-stroke rms shows the learning converge (beside the whole stroke's)."""
+
 
 def _clean(x: Any) -> Any:
     if isinstance(x, float):
@@ -152,6 +165,7 @@ def controller_entry(run: ControllerRun, traces: list[str | None]) -> dict[str, 
     per_true: dict[str, list] = {k: [] for k in ALL_KEYS}
     per_est: dict[str, list] = {k: [] for k in ALL_KEYS}
     strokes = []
+    completed_true: list[dict[str, Any]] = []
     for a, trace in zip(run.attempts, traces, strict=True):
         rec = run.records[a.first : a.end]
         fig = stroke_figures(
@@ -164,6 +178,8 @@ def controller_entry(run: ControllerRun, traces: list[str | None]) -> dict[str, 
         for k in ALL_KEYS:
             per_true[k].append(fig["true"][k])
             per_est[k].append(fig["est"][k])
+        if a.outcome == "completed":
+            completed_true.append(fig["true"])
         strokes.append(
             {
                 "stroke": a.number,
@@ -174,13 +190,23 @@ def controller_entry(run: ControllerRun, traces: list[str | None]) -> dict[str, 
                 "trace": trace,
                 "stages": {k: stage_dict(fig["true"][k]) for k in ALL_KEYS},
                 "stages_est": {k: stage_dict(fig["est"][k]) for k in ALL_KEYS},
+                "stroke_rms_mm_s": _stroke_rms(run, a.first, a.end, fig["breakthrough_t_s"]),
                 "not_measured": fig["not_measured"],
             }
         )
+    learning = run.controller in LEARNING_CONTROLLERS
+    # A learning row is judged once it has learnt: over its last CONVERGED_STROKES completed strokes.
+    tail = completed_true[-CONVERGED_STROKES:] if learning else None
     return {
         "available": True,
         "description": DESCRIPTIONS[run.controller],
-        "stages": {k: aggregate(per_true[k]) for k in ALL_KEYS},
+        "stages": (
+            {k: aggregate([f[k] for f in tail]) for k in ALL_KEYS}
+            if tail is not None
+            else {k: aggregate(per_true[k]) for k in ALL_KEYS}
+        ),
+        "stages_over": f"last {len(tail)} completed strokes" if tail is not None else "all strokes",
+        "stages_all_strokes": {k: aggregate(per_true[k]) for k in ALL_KEYS},
         "stages_est": {k: aggregate(per_est[k]) for k in ALL_KEYS},
         "strokes": run.completed,
         "attempted": len(run.attempts),
@@ -193,6 +219,66 @@ def controller_entry(run: ControllerRun, traces: list[str | None]) -> dict[str, 
         "wall_s": run.wall_s,
         **run.extra,
     }
+
+
+def _stroke_rms(run: ControllerRun, first: int, end: int, breakthrough_t_s: float | None) -> float | None:
+    """Rms tracking error of a whole stroke on the true speed [mm/s]: every motion-stage cycle, FA entry to
+    landing, except breakthrough → BL end (the frame's release, which no actuator can act on)."""
+    rec = run.records[first:end]
+    v = run.true_speed_m_s[first:end]
+    moving = np.isin(rec["stage"], [int(Stage.FA), int(Stage.DT), int(Stage.BL), int(Stage.FR)])
+    if breakthrough_t_s is not None:
+        moving &= ~((rec["stage"] == int(Stage.BL)) & (rec["t_s"] >= breakthrough_t_s))
+    e = v[moving] - rec["target_m_s"][moving]
+    if e.size == 0 or not np.isfinite(e).all():
+        return None
+    return float(np.sqrt(np.mean(e**2))) * 1e3
+
+
+def beyond_paper(controllers: dict[str, Any]) -> dict[str, Any]:
+    """Issue 10's figures: each row beyond the paper against ``fuzzy``, the learning's convergence, acceptance."""
+    fz = controllers.get("fuzzy")
+    rows: dict[str, Any] = {}
+    for name in BEYOND_CONTROLLERS:
+        c = controllers.get(name)
+        if not c or not c.get("available"):
+            continue
+        st, ref = c["stages"], (fz["stages"] if fz and fz.get("available") else None)
+
+        def ratio(key: str, metric: str, st=st, ref=ref) -> float | None:
+            a = st[key][metric]
+            b = ref[key][metric] if ref else None
+            return a / b if a is not None and b else None
+
+        per = [s for s in c["per_stroke"] if s["outcome"] == "completed"]
+        conv = {
+            "stroke": [s["stroke"] for s in per],
+            "stroke_rms_mm_s": [s["stroke_rms_mm_s"] for s in per],
+            **{k: [s["stages"][k]["rms_error_mm_s"] for s in per] for k in LEARNING_KEYS},
+        }
+        first, last = (per[0]["stroke_rms_mm_s"], per[-1]["stroke_rms_mm_s"]) if per else (None, None)
+        rows[name] = {
+            "BL_load_overshoot_vs_fuzzy": ratio("BL_load", "overshoot_pct"),
+            "BL_load_rms_vs_fuzzy": ratio("BL_load", "rms_error_mm_s"),
+            "FR_overshoot_pct": st["FR"]["overshoot_pct"],
+            "per_stroke": conv,
+            "last_over_first_stroke_rms": last / first if first and last is not None else None,
+        }
+    best = rows.get("best")
+
+    def _le(x: float | None, limit: float) -> bool | None:
+        return None if x is None else x <= limit
+
+    acc = None
+    if best is not None:
+        checks = {
+            "BL_load overshoot ≤ 0.5 × fuzzy": _le(best["BL_load_overshoot_vs_fuzzy"], 0.5),
+            "BL_load rms ≤ 0.5 × fuzzy": _le(best["BL_load_rms_vs_fuzzy"], 0.5),
+            "FR overshoot ≤ 10 %": _le(best["FR_overshoot_pct"], 10.0),
+            "stroke rms, last stroke ≤ 0.5 × first": _le(best["last_over_first_stroke_rms"], 0.5),
+        }
+        acc = {"checks": checks, "met": None if None in checks.values() else all(checks.values())}
+    return {"rows": rows, "acceptance": acc}
 
 
 def unavailable_entry(controller: str, reason: str) -> dict[str, Any]:
@@ -251,6 +337,7 @@ def build_document(
                 else all(ratios[k] >= ACCEPTANCE_RATIO for k in ACCEPTANCE_STAGES)
             ),
         },
+        "beyond_paper": beyond_paper(controllers),
         "paper_table9": [dict(r) for r in PAPER_TABLE9],
         "traces": [p for name in traces for p in traces[name] if p],
         "plots": plots,
@@ -380,6 +467,7 @@ def markdown(doc: dict[str, Any]) -> str:
         ]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
 
+    lines += _beyond_markdown(doc)
     lines += ["", "## Strokes and faults", ""]
     for name, c in doc["controllers"].items():
         if not c["available"]:
@@ -418,6 +506,60 @@ def markdown(doc: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _beyond_markdown(doc: dict[str, Any]) -> list[str]:
+    bp = doc.get("beyond_paper") or {}
+    rows = bp.get("rows") or {}
+    if not rows:
+        return []
+    keys = ("FA", "DT", "BL_noload", "BL_load", "BL_blank", "FR")
+    lines = [
+        "",
+        "## Beyond the paper (issue 10): control that uses what the press measures",
+        "",
+        "True speed; overshoot % / rms mm/s per window; settling s ('—': not settled in every stroke). "
+        f"Learning rows ({', '.join(sorted(LEARNING_CONTROLLERS))}): median over their last "
+        f"{CONVERGED_STROKES} completed strokes.",
+        "",
+        "| row | " + " | ".join(keys) + " | BL_load settling | FR settling |",
+        "|---|" + "---:|" * (len(keys) + 2),
+    ]
+    for name in ("fuzzy", *rows):
+        c = doc["controllers"].get(name)
+        if not c or not c.get("available"):
+            continue
+        st = c["stages"]
+        cells = [f"{_num(st[k]['overshoot_pct'], '.1f')} / {_num(st[k]['rms_error_mm_s'], '.2f')}" for k in keys]
+        cells += [_num(st["BL_load"]["settling_s"], ".3f"), _num(st["FR"]["settling_s"], ".3f")]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines += ["", "Against the fuzzy-adaptive PID row (ratios < 1: better):", ""]
+    for name, r in rows.items():
+        lines.append(
+            f"* **{name}**: BL_load overshoot × {_num(r['BL_load_overshoot_vs_fuzzy'], '.2f')}, rms × "
+            f"{_num(r['BL_load_rms_vs_fuzzy'], '.2f')}; FR overshoot {_num(r['FR_overshoot_pct'], '.1f')} %"
+        )
+    for name, r in rows.items():
+        per = r["per_stroke"]
+        if len(per["stroke"]) < 2 or name not in LEARNING_CONTROLLERS:
+            continue
+        lines += [
+            "",
+            f"Learning, **{name}**: rms error per stroke, mm/s (whole stroke without breakthrough → BL end; last / "
+            f"first = {_num(r['last_over_first_stroke_rms'], '.2f')})",
+            "",
+            "| stroke | whole stroke | " + " | ".join(LEARNING_KEYS) + " |",
+            "|---:|" + "---:|" * (len(LEARNING_KEYS) + 1),
+        ]
+        for i, k in enumerate(per["stroke"]):
+            cells = [_num(per["stroke_rms_mm_s"][i], ".2f")] + [_num(per[s][i], ".2f") for s in LEARNING_KEYS]
+            lines.append(f"| {k} | " + " | ".join(cells) + " |")
+    acc = bp.get("acceptance")
+    if acc:
+        verdict = {True: "met", False: "NOT met", None: "not decidable"}
+        lines += ["", "Acceptance (issue 10, `best` against `fuzzy`): **" + verdict[acc["met"]] + "**", ""]
+        lines += [f"* {k}: {verdict[v]}" for k, v in acc["checks"].items()]
+    return lines
+
+
 def _soft_plc_lines(doc: dict[str, Any]) -> list[str]:
     out = []
     for name, c in doc["controllers"].items():
@@ -436,6 +578,15 @@ def _soft_plc_lines(doc: dict[str, Any]) -> list[str]:
 # ---------------------------------------------------------------------------
 # the one-screen summary
 # ---------------------------------------------------------------------------
+def _beyond_summary(doc: dict[str, Any]) -> list[str]:
+    bp = doc.get("beyond_paper") or {}
+    acc = bp.get("acceptance")
+    if not acc:
+        return []
+    v = {True: "yes", False: "no", None: "?"}
+    return ["issue 10, best vs fuzzy: " + "; ".join(f"{k}: {v[x]}" for k, x in acc["checks"].items())]
+
+
 def summary(doc: dict[str, Any]) -> str:
     """What ``fbpress bench`` prints at the end (one screen)."""
     b = doc["bench"]
@@ -463,7 +614,7 @@ def summary(doc: dict[str, Any]) -> str:
                 continue
             rms.append(f"{s['rms_error_mm_s']:>10.2f}")
             st.append(f"{'unsettled' if s['settling_s'] is None else format(s['settling_s'], '.3f'):>10}")
-        tail = f"{c['strokes']:>5}/{b['strokes_requested']:<3}{c['faults']:>7}"
+        tail = f"{c['strokes']:>5}/{c['attempted']:<3}{c['faults']:>7}"
         out.append(f"{name:<11}" + "".join(rms) + tail)
         settle.append(f"{name:<11}" + "".join(st) + tail)
     r = doc["rms_ratio_open_loop_to_pid"]
@@ -477,6 +628,7 @@ def summary(doc: dict[str, Any]) -> str:
         "open loop / PID rms: "
         + ", ".join(f"{k} {_num(r[k], '.2f')}×" for k in ("FA", "DT", "BL", "FR"))
         + f"  (≥ {acc['rms_ratio_at_least']:g}× in FA, DT, BL: {verdict})",
+        *_beyond_summary(doc),
         f"loop: {_num(lp['rate_hz'], '.1f')} Hz, late {_num(lp['late_cycle_pct'], '.3f')} %, "
         f"compute median {_num(lp['compute_median_us'], '.0f')} µs, p99 {_num(lp['compute_p99_us'], '.0f')} µs",
         *_soft_plc_lines(doc),

@@ -42,8 +42,24 @@ from runtime.faults import FaultCode
 from runtime.loop import ControlLoop, LoopStats
 from runtime.stages import Stage
 
-CONTROLLERS: tuple[str, ...] = ("open-loop", "pid", "fuzzy")
+PAPER_CONTROLLERS: tuple[str, ...] = ("open-loop", "pid", "fuzzy")
+"""The paper's controllers (Table 9, Fig. 17/20)."""
+
+BEYOND_CONTROLLERS: tuple[str, ...] = ("prebuild", "supply", "ilc", "best")
+"""Beyond the paper (issue 10): the fuzzy-adaptive PID plus one term that uses what the press measures, or all."""
+
+CONTROLLERS: tuple[str, ...] = PAPER_CONTROLLERS + BEYOND_CONTROLLERS
 """Controllers the bench knows, in report order."""
+
+LEARNING_CONTROLLERS = frozenset({"ilc", "best"})
+"""Rows that learn from stroke to stroke: they run at least :data:`LEARNING_STROKES` strokes."""
+
+LEARNING_STROKES = 10
+
+
+def strokes_for(controller: str, strokes: int) -> int:
+    """Strokes the bench runs for ``controller``: a learning row at least :data:`LEARNING_STROKES`."""
+    return max(strokes, LEARNING_STROKES) if controller in LEARNING_CONTROLLERS else strokes
 
 DESCRIPTIONS = {
     "open-loop": "the paper's open loop: the same runtime with every PID gain zero and the pressure terms off, "
@@ -51,9 +67,23 @@ DESCRIPTIONS = {
     "the valve line, 12.8 mA at the 10 mm/s plateau)",
     "pid": "phased PID (K_s = [FA, DT, BL, FR]) with the configured gains",
     "fuzzy": "phased PID in FA/DT/FR, fuzzy-adaptive PID in BL",
+    "prebuild": "fuzzy + P1 holding the fast cylinders at the slide's weight through BL (FR back-pressure built "
+    "before the release, BACKPRESSURE_TIMEOUT if it cannot be)",
+    "supply": "fuzzy + supply-pressure compensation of YB1 (√(Δp_nominal/Δp̂) with the inlet pressure predicted "
+    "across a source switch, and a spool lead)",
+    "ilc": "fuzzy + stroke-to-stroke iterative learning of a position-indexed feed-forward in every stage",
+    "best": "fuzzy + pump hold + supply compensation + iterative learning (+ the BL compression feed-forward, on "
+    "in every row but open loop)",
 }
 
-_PRESSURE_TERMS = ("pressure_feedback", "preload", "compression_feedforward")
+_BEYOND_SECTIONS: dict[str, tuple[str, ...]] = {
+    "prebuild": ("pump_hold",),
+    "supply": ("supply_compensation",),
+    "ilc": ("learning",),
+    "best": ("pump_hold", "supply_compensation", "learning"),
+}
+
+_PRESSURE_TERMS = ("pressure_feedback", "preload", "compression_feedforward", "supply_compensation", "pump_hold")
 """``[control]`` sections that act on measured pressures (off in open loop)."""
 
 STROKE_CAP_S = 20.0
@@ -79,8 +109,10 @@ def controller_config(base: PressConfig, controller: str) -> PressConfig:
     the BL compression feed-forward): what is left is the feed-forward from the
     target speed, pump rpm in FA/DT/FR and the YB1 valve line in BL.
     ``pid`` is ``base`` with the PID in BL; ``fuzzy`` is ``base`` with the
-    fuzzy-adaptive PID in BL.  Telemetry traces are switched off: the bench
-    writes its own.
+    fuzzy-adaptive PID in BL.  The rows beyond the paper are ``fuzzy`` with
+    their sections switched on (:data:`DESCRIPTIONS`); learning is off in
+    ``open-loop`` (it is a feed-forward learnt from feedback).  Telemetry traces
+    are switched off: the bench writes its own.
 
     Raises
     ------
@@ -91,15 +123,21 @@ def controller_config(base: PressConfig, controller: str) -> PressConfig:
     """
     if controller not in CONTROLLERS:
         raise ValueError(f"controller: {controller!r} is not one of {', '.join(CONTROLLERS)}")
-    if controller == "fuzzy":
+    if controller not in ("open-loop", "pid"):
         try:
             from runtime.fuzzy_pid import FuzzyPid  # noqa: F401
         except ImportError as exc:
             raise ControllerUnavailableError(f"the fuzzy-adaptive PID is not available in this build ({exc})") from None
     d = base.model_dump()
     d["telemetry"]["write_traces"] = False
-    d["bl_controller"] = "fuzzy" if controller == "fuzzy" else "pid"
+    d["bl_controller"] = "pid" if controller in ("open-loop", "pid") else "fuzzy"
+    for section in _BEYOND_SECTIONS.get(controller, ()):
+        if section == "learning":
+            d["learning"]["enabled"] = True
+        else:
+            d["control"][section]["enabled"] = True
     if controller == "open-loop":
+        d["learning"]["enabled"] = False
         ctl = d["control"]
         for stage in ("FA", "DT", "BL", "FR"):
             ctl[stage]["gains"] = {"Kp": 0.0, "Ki": 0.0, "Kd": 0.0}
