@@ -20,13 +20,14 @@ stops the probe there, whatever runs on it.
 The classifier
 --------------
 :func:`classify_faults` is a pure function of the faults, the stalls and the
-supervision settings; :func:`stall_explains` holds the rule, documented there.
+supervision settings; :func:`fault_window` holds the rule, documented there.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import itertools
 import json
 import math
 import os
@@ -55,45 +56,52 @@ class Stall:
     """One gap in a probe's 1 ms sleep loop, on ``CLOCK_MONOTONIC`` seconds.
 
     ``start_s`` is the probe's last wake before the gap, ``end_s`` its first
-    wake after it; ``stalled_s`` is the gap minus the nominal sleep, a lower
-    bound on how long the CPU did not run the probe.
+    wake after it: between them nothing shows that the CPU ran, which is how
+    the loop's lateness is measured too (deadline to the next cycle start),
+    and what the classifier uses.  ``stalled_s`` is the gap minus the nominal
+    sleep, a lower bound on the stop itself (the histogram's figure).
     """
 
     start_s: float
     end_s: float
     stalled_s: float
     cpu: int | None = None
-    gaps: int = 1  # probe gaps merged into this one (see merge_stalls)
 
     def shifted(self, t0: float) -> Stall:
         """The same stall on a clock whose zero is ``t0`` (the loop's fault times are relative to its start)."""
-        return Stall(self.start_s - t0, self.end_s - t0, self.stalled_s, self.cpu, self.gaps)
+        return Stall(self.start_s - t0, self.end_s - t0, self.stalled_s, self.cpu)
 
 
-def merge_stalls(stalls: Iterable[Stall], max_gap_s: float) -> list[Stall]:
-    """Stall episodes: one CPU's stalls less than ``max_gap_s`` apart, merged.
+def stopped_s(stalls: Iterable[Stall], lo: float, hi: float) -> float:
+    """Time in ``[lo, hi]`` during which at least one probe was inside a gap (the measure of their union)."""
+    spans = sorted((max(s.start_s, lo), min(s.end_s, hi)) for s in stalls if s.end_s > lo and s.start_s < hi)
+    total, cur_a, cur_b = 0.0, None, None
+    for a, b in spans:
+        if cur_b is None or a > cur_b:
+            if cur_b is not None:
+                total += cur_b - cur_a
+            cur_a, cur_b = a, b
+        else:
+            cur_b = max(cur_b, b)
+    if cur_b is not None:
+        total += cur_b - cur_a
+    return total
 
-    A hypervisor often stops a vCPU many times in a burst, each stop shorter
-    than a tolerance, with a fraction of a millisecond of run time between
-    them; the loop then misses deadline after deadline without one on-time
-    cycle that would reset its overrun count.  An episode's ``stalled_s`` is
-    the sum of its members' (a lower bound of the time the CPU did not run),
-    its start and end those of its first and last member.
-    """
-    by_cpu: dict[int | None, list[Stall]] = {}
-    for s in sorted(stalls, key=lambda s: s.start_s):
-        by_cpu.setdefault(s.cpu, []).append(s)
-    out: list[Stall] = []
-    for cpu, group in by_cpu.items():
-        cur = group[0]
-        for s in group[1:]:
-            if s.start_s - cur.end_s < max_gap_s:
-                cur = Stall(cur.start_s, max(cur.end_s, s.end_s), cur.stalled_s + s.stalled_s, cpu, cur.gaps + s.gaps)
-            else:
-                out.append(cur)
-                cur = s
-        out.append(cur)
-    return sorted(out, key=lambda s: s.start_s)
+
+def stopped_everywhere_s(stalls: Sequence[Stall], lo: float, hi: float, cpus: Iterable[int]) -> float:
+    """Time in ``[lo, hi]`` during which the probe of every CPU in ``cpus`` was inside a gap (the whole guest)."""
+    cpus = list(cpus)
+    if not cpus:
+        return 0.0
+    # intersect the per-CPU unions: sweep over every gap edge
+    edges = sorted({lo, hi, *(x for s in stalls if s.end_s > lo and s.start_s < hi
+                              for x in (max(s.start_s, lo), min(s.end_s, hi)))})
+    total = 0.0
+    for a, b in itertools.pairwise(edges):
+        mid = 0.5 * (a + b)
+        if all(any(s.cpu == c and s.start_s <= mid <= s.end_s for s in stalls) for c in cpus):
+            total += b - a
+    return total
 
 
 @dataclass(frozen=True)
@@ -113,13 +121,14 @@ class FaultRule:
     watchdog_s : float
         The PLC's PC-heartbeat watchdog (the soft-PLC's ``--watchdog``, 0.1 s).
     window_periods : int
-        "A few periods": how far, in periods, the fault may come after the end
-        of the stall that caused it (and the slack for the probe's 1 ms
-        resolution on the other side).
-    merge_periods : int
-        Stalls of one CPU less than this many periods apart form one episode
-        (:func:`merge_stalls`): the loop needs about two periods of run time
-        (one cycle, then an on-time start) to reset its overrun count.
+        "A few periods": how much further back than the tolerance itself the
+        window before a fault reaches (the fault is detected up to a few
+        cycles after the time was lost, and the probe's resolution is 1 ms).
+    resolution_s : float
+        How much less than the tolerance the probes may have seen stopped:
+        after a stop the probe wakes first (it has the higher priority) and
+        the loop a little later, so the loop's lost time is the stop plus
+        its own wake-up (0.1-0.3 ms measured), which the probes cannot see.
     """
 
     period_s: float
@@ -128,62 +137,52 @@ class FaultRule:
     io_timeout_s: float
     watchdog_s: float = 0.1
     window_periods: int = 5
-    merge_periods: int = 2
+    resolution_s: float = 0.0005
 
 
-def stall_explains(stall: Stall, code: str, t_fault_s: float, rule: FaultRule) -> bool:
-    """Whether ``stall`` could have caused a fault ``code`` recorded at ``t_fault_s`` (same clock).
+def fault_window(code: str, t_fault_s: float, rule: FaultRule) -> tuple[float, float, float] | None:
+    """``(lo, hi, need)``: a fault ``code`` at ``t_fault_s`` is explained by the host when the probes were
+    stopped for at least ``need`` seconds within ``[lo, hi]``; None for a code no stall can produce.
 
-    ``stall`` is a probe gap or an episode of them (:func:`merge_stalls`;
-    :func:`classify_faults` passes episodes).  The loop stamps a fault with
-    the start of the cycle that detected it.  With ``T`` the period,
-    ``W = window_periods × T`` and ``s``, ``e``, ``d`` the stall's start, end
-    and ``stalled_s``:
+    The rule, with ``T`` the period, ``W = window_periods × T`` and "stopped"
+    meaning inside a probe gap on any CPU (:func:`stopped_s`).  The loop stamps
+    a fault with the start of the cycle that detected it; ``+T`` after it
+    covers the probe waking a little after the loop:
 
-    * ``DEADLINE_OVERRUN`` (``overrun_cycles`` deadlines missed; one cycle
-      ``n`` periods late misses ``n``): ``d ≥ overrun_cycles × T`` and the stall
-      ended shortly before the fault, ``t_fault − W ≤ e ≤ t_fault + W``.
-    * ``LINK_TIMEOUT`` (the cycle's read outlived ``io_timeout_s``):
-      ``d ≥ io_timeout_s`` and the stall overlaps the read,
-      ``[s, e] ∩ [t_fault − W, t_fault + io_timeout_s + W] ≠ ∅``.
-    * ``LINK_DOWN`` (a write that timed out closes the link; the next cycle
-      reports it down): ``d ≥ io_timeout_s`` and
-      ``[s, e] ∩ [t_fault − io_timeout_s − 2T − W, t_fault + W] ≠ ∅``.
-    * ``STALE_DATA`` (``plc_heartbeat`` unchanged over ``stale_cycles``
-      cycles): ``d ≥ (stale_cycles − 1) × T`` and
-      ``[s, e] ∩ [t_fault − stale_cycles × T − W, t_fault + W] ≠ ∅``.
-    * ``PLC_WATCHDOG`` (the PLC saw no PC heartbeat for ``watchdog_s``):
-      ``d ≥ watchdog_s`` and
-      ``[s, e] ∩ [t_fault − watchdog_s − W, t_fault + W] ≠ ∅``.
-    * Any other code (sensor, E-stop, protocol, internal ...): never — a
-      stall cannot produce it.
+    ========================  ==================================  ====================================
+    fault                     window                              stopped at least
+    ========================  ==================================  ====================================
+    ``DEADLINE_OVERRUN``      ``[t − overrun_cycles·T − W, t + T]``  ``overrun_cycles × T``
+    ``LINK_TIMEOUT``          ``[t − W, t + io_timeout_s + W]``   ``io_timeout_s`` (the read's bound)
+    ``LINK_DOWN``             ``[t − io_timeout_s − 2T − W, t+T]``  ``io_timeout_s`` (the write before)
+    ``STALE_DATA``            ``[t − stale_cycles·T − W, t + T]``  ``(stale_cycles − 1) × T``
+    ``PLC_WATCHDOG``          ``[t − watchdog_s − W, t + T]``     ``watchdog_s``
+    anything else             —                                   never (sensor, E-stop, protocol ...)
+    ========================  ==================================  ====================================
 
-    The length test is on ``d``, the probe's lower bound, so a stall only
-    just below a tolerance never explains a fault.
+    The test is ``stopped ≥ need − resolution_s``.  ``DEADLINE_OVERRUN``
+    counts every deadline of a run of late cycles (a
+    cycle ``n`` periods late misses ``n``), so the stopped time may come in
+    several pieces (a hypervisor often stops a vCPU many times in a burst,
+    each stop shorter than the tolerance) — but it must add up to the
+    tolerance inside a window only ``W`` longer than it.
     """
-    w = rule.window_periods * rule.period_s
-    s, e, d = stall.start_s, stall.end_s, stall.stalled_s
-
-    def overlaps(lo: float, hi: float) -> bool:
-        return s <= hi and e >= lo
-
+    T, w, t = rule.period_s, rule.window_periods * rule.period_s, t_fault_s
     if code in _TIMING_CODES:
-        return d >= rule.overrun_cycles * rule.period_s and t_fault_s - w <= e <= t_fault_s + w
+        return t - rule.overrun_cycles * T - w, t + T, rule.overrun_cycles * T
     if code in _READ_CODES:
-        return d >= rule.io_timeout_s and overlaps(t_fault_s - w, t_fault_s + rule.io_timeout_s + w)
+        return t - w, t + rule.io_timeout_s + w, rule.io_timeout_s
     if code in _WRITE_CODES:
-        return d >= rule.io_timeout_s and overlaps(t_fault_s - rule.io_timeout_s - 2 * rule.period_s - w, t_fault_s + w)
+        return t - rule.io_timeout_s - 2 * T - w, t + T, rule.io_timeout_s
     if code in _STALE_CODES:
-        return d >= (rule.stale_cycles - 1) * rule.period_s and overlaps(
-            t_fault_s - rule.stale_cycles * rule.period_s - w, t_fault_s + w
-        )
+        return t - rule.stale_cycles * T - w, t + T, (rule.stale_cycles - 1) * T
     if code in _WATCHDOG_CODES:
-        return d >= rule.watchdog_s and overlaps(t_fault_s - rule.watchdog_s - w, t_fault_s + w)
-    return False
+        return t - rule.watchdog_s - w, t + T, rule.watchdog_s
+    return None
 
 
 def classify_faults(faults: Iterable[dict], stalls: Sequence[Stall], rule: FaultRule) -> dict:
-    """Split a soak's faults into "explained by a host stall" and "unexpected".
+    """Split a soak's faults into "explained by a host stall" and "unexpected" (rule: :func:`fault_window`).
 
     Parameters
     ----------
@@ -192,7 +191,7 @@ def classify_faults(faults: Iterable[dict], stalls: Sequence[Stall], rule: Fault
         ``name`` (the :class:`runtime.faults.FaultCode` name); other keys are
         kept.
     stalls : sequence of Stall
-        Every stall the probes recorded, on the same clock as ``t_s``.
+        Every gap the probes recorded, on the same clock as ``t_s``.
     rule : FaultRule
         The settings the soak ran with.
 
@@ -200,23 +199,30 @@ def classify_faults(faults: Iterable[dict], stalls: Sequence[Stall], rule: Fault
     -------
     dict
         ``faults_total``, ``faults_explained_by_host_stall``,
-        ``faults_unexpected`` and ``faults`` (each fault with ``explained``
-        and, when explained, the longest stall that explains it).
+        ``faults_unexpected``, ``unexpected`` (those rows) and ``faults``:
+        each fault with ``explained``, the window, the time stopped in it on
+        any CPU and on every CPU at once (ms), and the CPUs whose probes
+        stopped in it.
     """
-    episodes = merge_stalls(stalls, rule.merge_periods * rule.period_s)
+    cpus = sorted({s.cpu for s in stalls if s.cpu is not None})
     out = []
     for f in faults:
-        cands = [s for s in episodes if stall_explains(s, f["name"], f["t_s"], rule)]
-        best = max(cands, key=lambda s: s.stalled_s) if cands else None
-        row = {**f, "explained": best is not None}
-        if best is not None:
-            row["stall"] = {
-                "start_s": round(best.start_s, 4),
-                "end_s": round(best.end_s, 4),
-                "stalled_ms": round(best.stalled_s * 1e3, 2),
-                "gaps": best.gaps,
-                "cpus": sorted({s.cpu for s in cands if _same_event(s, best)} - {None}),
-            }
+        win = fault_window(f["name"], f["t_s"], rule)
+        row = {**f}
+        if win is None:
+            row.update(explained=False, why="no host stall can cause this code")
+        else:
+            lo, hi, need = win
+            inside = [s for s in stalls if s.end_s > lo and s.start_s < hi]
+            got = stopped_s(inside, lo, hi)
+            row.update(
+                explained=got >= need - rule.resolution_s,
+                window_s=[round(lo, 4), round(hi, 4)],
+                need_ms=round(need * 1e3, 2),
+                stopped_ms=round(got * 1e3, 2),
+                stopped_all_cpus_ms=round(stopped_everywhere_s(inside, lo, hi, cpus) * 1e3, 2) if cpus else None,
+                cpus=sorted({s.cpu for s in inside} - {None}),
+            )
         out.append(row)
     unexpected = [r for r in out if not r["explained"]]
     return {

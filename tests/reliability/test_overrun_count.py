@@ -1,0 +1,78 @@
+"""DEADLINE_OVERRUN counts each missed deadline once (found by the real-time soak's classifier).
+
+``supervision.overrun_cycles`` = N means "N consecutive deadlines missed; a
+cycle n periods late misses n": one stall shorter than N periods must not
+fault the press, one longer must.  The loop runs on the lockstep soft-PLC
+with a clock whose next sleep overshoots once by the stall (a stop of the PC
+while the loop waits for its deadline, as the soak's probes measured).
+
+Finding (soak of 06:43): the loop counts such a stall twice — the late cycle
+reports its lateness, then ``ControlLoop.tick`` finds the next deadline
+(only one period after the missed one) still far behind and carries
+``now − deadline`` to the next cycle as well.  A 12.5 ms stall at 500 Hz then
+counts 6 + 5 = 11 ≥ 10 and faults; the effective tolerance is about half the
+configured one.  The fix belongs in ``runtime/loop.py`` (not this suite's to
+change): after a cycle that started late, anchor the next deadline one
+period after that cycle's start, so the carry holds only time lost inside
+the cycle.  The first test is ``xfail(strict=True)`` until then.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from hil_sim.lockstep import LockstepSim
+from runtime.config import PressConfig
+from runtime.faults import FaultCode
+from runtime.loop import ControlLoop
+
+
+class StallOnceClock:
+    """The simulator's clock; ``stall_s`` makes the next ``sleep_until`` return that much late."""
+
+    def __init__(self, inner) -> None:
+        self.inner, self.stall_s = inner, 0.0
+
+    def now(self) -> float:
+        return self.inner.now()
+
+    def sleep_until(self, t: float) -> None:
+        stall, self.stall_s = self.stall_s, 0.0
+        self.inner.sleep_until(t + stall)
+
+
+def overruns_after_one_stall(stall_s: float) -> tuple[list[int], int, ControlLoop]:
+    sim = LockstepSim(seed=0)
+    clock = StallOnceClock(sim.clock)
+    loop = ControlLoop(PressConfig(), sim.link, clock)
+    loop.start()
+    try:
+        for _ in range(50):
+            loop.tick()
+        assert not loop.stats.faults and loop.stats.late_cycles == 0  # a healthy start, or the test means nothing
+        clock.stall_s = stall_s
+        for _ in range(50):
+            loop.tick()
+    finally:
+        loop.stop()
+    codes = [c for _, c, _ in loop.stats.faults]
+    return codes, loop.stats.late_cycles, loop
+
+
+@pytest.mark.xfail(strict=True, reason="runtime/loop.py counts one stall twice (lateness, then the carry)")
+@pytest.mark.parametrize("fraction", [0.6, 0.9])
+def test_one_stall_shorter_than_the_overrun_tolerance_does_not_fault(fraction):
+    cfg = PressConfig()
+    tolerance_s = cfg.supervision.overrun_cycles / cfg.loop.rate_hz
+    codes, late, _ = overruns_after_one_stall(fraction * tolerance_s)
+    assert FaultCode.DEADLINE_OVERRUN not in codes
+    assert late == 1  # one stall, one late cycle
+
+
+def test_one_stall_longer_than_the_overrun_tolerance_faults():
+    cfg = PressConfig()
+    tolerance_s = cfg.supervision.overrun_cycles / cfg.loop.rate_hz
+    codes, late, loop = overruns_after_one_stall(1.1 * tolerance_s)
+    assert codes == [FaultCode.DEADLINE_OVERRUN]
+    assert late >= 1
+    assert loop.cmd.controller_active is False  # the safe block went out
