@@ -13,9 +13,8 @@ What it reports (issue 9, item 4):
   against rows written to disk and rows lost, strokes written against strokes
   completed, and a check of the newest trace files on disk.
 
-An unexpected fault is logged, counted, and cleared the way an operator
-would (reset, then a new ``cycle_start`` edge), so one fault does not end the
-soak.  Modes:
+A fault is logged, counted, and cleared the way an operator would (reset,
+then a new ``cycle_start`` edge), so one fault does not end the soak.  Modes:
 
 ``lockstep``
     Simulated clock, in this process, as fast as the plant computes
@@ -25,7 +24,7 @@ soak.  Modes:
     wall clock, as in production (default 1,800 s).  A host-stall probe per
     CPU (:mod:`stall_probe`, ``SCHED_FIFO`` above the loop) records every
     gap of the machine; each fault is then classified as explained by a
-    measured stall or unexpected (the rule: :func:`stall_probe.stall_explains`),
+    measured stall or unexpected (the rule: :func:`stall_probe.fault_window`),
     and the soft-PLC's lag is sampled every ``--plc-lag-every-s`` seconds.
 
 Usage::
