@@ -1,7 +1,10 @@
 """Fuzzy-adaptive BL against the fixed-gain BL PID on the lockstep bench, with BL under load split up.
 
-The bench (``fbpress bench``) judges BL under load (``BL_load``) from tool contact to BL's last
-sample.  On this plant that window ends ≈ 0.1 s after the breakthrough: the part lets go, the
+Superseded for the acceptance rows by ``benchmarks/fuzzy_bl_load.py`` (the bench's windows, per
+disturbance, the fuzzy's schedule).  When this script was written the bench judged BL under load
+(``BL_load``) from tool contact to BL's last sample; it now ends at breakthrough
+(``runtime.metrics.breakthrough_time``) and this script's ``BL_load`` follows it.  Before that
+change:  On this plant that window ends ≈ 0.1 s after the breakthrough: the part lets go, the
 frame's stored energy drives the slide to ≈ 5× the target for a few ms.  So the bench's BL_load
 overshoot (≈ 500 %) is the breakthrough spike, and BL_load settles in hardly any stroke (the
 window ends while the speed still rings).  This script runs the same runtime, plant and operator as
@@ -172,7 +175,12 @@ def stroke_bl_figures(stroke: Stroke, profile: SpeedProfile, touch_m: float, ons
     out: dict[str, Any] = {}
     contact = contact_time(t, stage, stroke.true_x, touch_m)
     bench = stroke_figures(rec, stroke.true_x, stroke.true_v, profile, touch_m)
-    wins = stroke_windows(t, rec["position_m"], stage, profile, contact_t_s=contact) if contact is not None else {}
+    brk = bench.get("breakthrough_t_s")
+    wins = (
+        stroke_windows(t, rec["position_m"], stage, profile, contact_t_s=contact, breakthrough_t_s=brk)
+        if contact is not None
+        else {}
+    )
     for key in ("BL_noload", "BL_load"):
         m = bench["true"].get(key)
         if m is None or key not in wins:

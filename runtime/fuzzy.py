@@ -49,7 +49,10 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 __all__ = [
+    "DEFAULT_PRESET",
+    "FUZZY_PRESETS",
     "INPUTS",
+    "INTEGRAL_DKI_RULES",
     "OUTPUTS",
     "PAPER_BL_GAINS",
     "PAPER_CENTRES",
@@ -65,6 +68,7 @@ __all__ = [
     "RuleTables",
     "Universes",
     "exact_centroid",
+    "fuzzy_preset",
     "load_fuzzy_config",
     "parse_fuzzy_config",
 ]
@@ -114,6 +118,47 @@ PAPER_RULES: dict[str, tuple[str, ...]] = {
         "PB PM PM PM PM PS PB",
     ),
 }
+
+
+# Table 7 mirrored (every label negated, NB <-> PB, so ΔKi' = -ΔKi): raises Ki against overspeed and
+# lowers it against underspeed.  Table 7 is point-antisymmetric but for one cell pair, so this is
+# nearly Table 7 fed with -e and -ec; its pattern is Table 6's (the paper's ΔKp).
+INTEGRAL_DKI_RULES: tuple[str, ...] = (
+    "PB PB PM PM PS ZE ZE",
+    "PB PB PM PS PS ZE ZE",
+    "PB PM PS PS ZE NS NS",
+    "PM PM PS ZE NS NM NM",
+    "PM PS ZE NS NS NM NB",
+    "ZE ZE NS NS NM NB NB",
+    "ZE ZE NS NM NM NB NB",
+)
+
+FUZZY_PRESETS: dict[str, dict[str, Any]] = {
+    # Tables 5-8 and the paper's proportions of ΔK to Table 4's BL gains: the field defaults.
+    "paper": {},
+    # For a BL PI whose integral does the proportional job (Ti = Kp0/Ki0 = 2.3 ms, far below the
+    # loop's ≈ 35 ms time constant): the integral gain is scheduled the way the paper schedules Kp
+    # (docs/fuzzy.md, "Tuning the fuzzy BL").
+    "integral": {
+        "rules": {"dki": INTEGRAL_DKI_RULES},
+        "scaling": {"Ki_fraction": 0.75},
+        "quantisation": {"e_per_m_s": 120.0},
+    },
+}
+"""Named starting points of ``[fuzzy]``: ``preset = NAME`` fills every key the table does not set."""
+
+DEFAULT_PRESET = "integral"
+"""The preset of a ``[fuzzy]`` table that names none."""
+
+
+def _merge_preset(preset: Mapping[str, Any], data: Mapping[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = dict(preset)
+    for k, v in data.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
+            out[k] = _merge_preset(out[k], v)
+        else:
+            out[k] = v
+    return out
 
 
 class FuzzyConfigError(ValueError):
@@ -171,17 +216,23 @@ class Quantisation(BaseModel):
 
     ``e`` is the speed error ``setpoint − measurement`` in m/s; ``ec`` is its time derivative de/dt in
     m/s² (not the per-cycle change, so the factors do not depend on the loop rate; see
-    ``FuzzyConfig.ec_source``).  The defaults come from the BL error range of the lockstep plant
-    (docs/fuzzy.md): the universe edge e = ±0.6 is an error of ±10 mm/s — the contact dip to ≈ 0
-    and a source switch's doubling of the 10 mm/s plateau; the breakthrough (×5) is clipped — and
-    ec = ±0.3 is ±1 m/s², the slope of the contact dip (20 → 0 mm/s in ≈ 20 ms) and of a
-    source-switch jump (8 → 17 mm/s in ≈ 15 ms), the 99th percentile of |de/dt| before breakthrough.
+    ``FuzzyConfig.ec_source``).  The field defaults (the paper preset's) come from the BL error
+    range of the lockstep plant (docs/fuzzy.md): the universe edge e = ±0.6 is an error of
+    ±10 mm/s — the contact dip to ≈ 0 and a source switch's doubling of the 10 mm/s plateau; the
+    breakthrough (×5) is clipped — and ec = ±0.3 is ±1 m/s², the slope of the contact dip
+    (20 → 0 mm/s in ≈ 20 ms) and of a source-switch jump (8 → 17 mm/s in ≈ 15 ms), the 99th
+    percentile of |de/dt| before breakthrough.  The default ``integral`` preset halves the e edge
+    to 5 mm/s (``e_per_m_s = 120``).
     """
 
     model_config = ConfigDict(extra="forbid")
 
     e_per_m_s: float = Field(
-        60.0, gt=0.0, allow_inf_nan=False, description="Universe units of e per m/s of error (edge 0.6 at 10 mm/s)."
+        60.0,
+        gt=0.0,
+        allow_inf_nan=False,
+        description="Universe units of e per m/s of error (paper preset 60: edge 0.6 at 10 mm/s; "
+        "'integral' preset 120: edge at 5 mm/s).",
     )
     ec_per_m_s2: float = Field(
         0.3,
@@ -231,7 +282,8 @@ class DeltaScaling(BaseModel):
         PAPER_FRACTIONS[1],
         ge=0.0,
         allow_inf_nan=False,
-        description="relative: ΔKi at its universe edge as a fraction of Ki0 (paper: 0.006 on 0.016); 0 = Ki fixed",
+        description="relative: ΔKi at its universe edge as a fraction of Ki0 (paper preset: 0.006 on 0.016 = 0.375; "
+        "'integral' preset: 0.75); 0 = Ki fixed",
     )
     Kd_fraction: float = Field(
         PAPER_FRACTIONS[2],
@@ -307,13 +359,24 @@ class GainLimits(BaseModel):
 class FuzzyConfig(BaseModel):
     """The fuzzy-adaptive PID of the BL stage: rule base, scaling and gain limits.
 
-    The paper's tables are the defaults.  ΔK outputs are in the paper's gain units and become SI
-    gain changes through :class:`DeltaScaling`: by default relative to the base gains the BL PID
+    Every key the table does not give comes from its ``preset`` (:data:`FUZZY_PRESETS`; default
+    :data:`DEFAULT_PRESET`).  ``preset = "paper"`` is the paper as published: Tables 5–8, ΔK outputs
+    in the paper's gain units made SI by :class:`DeltaScaling` relative to the base gains the BL PID
     actually runs with, in the paper's proportions (ΔKp ±3.4 %, ΔKi ±37.5 %, ΔKd ±12 % of the base
-    gain at the universe edge).
+    gain at the universe edge) — the field defaults below.  ``preset = "integral"`` (the default)
+    differs in three keys: ``rules.dki`` is Table 7 mirrored (:data:`INTEGRAL_DKI_RULES`),
+    ``scaling.Ki_fraction`` is 0.75 and ``quantisation.e_per_m_s`` is 120, because the shipped BL
+    PI is integral-dominated and Table 7 then adapts Ki the wrong way (docs/fuzzy.md).
     """
 
     model_config = ConfigDict(extra="forbid")
+
+    preset: Literal["paper", "integral"] = Field(
+        DEFAULT_PRESET,
+        description="starting point for every key not given here: 'paper' (Tables 5-8, the paper's ΔK "
+        "proportions) or 'integral' (Table 7 mirrored, Ki_fraction 0.75, e_per_m_s 120: for the "
+        "integral-dominated BL PI; docs/fuzzy.md)",
+    )
 
     terms: tuple[str, ...] = Field(PAPER_TERMS, description="Term labels, most negative first (shared by all).")
     universes: Universes = Field(default_factory=Universes, description="Term centres per variable (Table 5).")
@@ -334,6 +397,16 @@ class FuzzyConfig(BaseModel):
         default_factory=DeltaScaling, description="ΔK (universe units) → SI gain changes, relative to the base gains."
     )
     gain_limits: GainLimits = Field(default_factory=GainLimits, description="Bounds on the adapted SI gains.")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _fill_from_preset(cls, data: Any) -> Any:
+        if not isinstance(data, Mapping):
+            return data
+        name = data.get("preset", DEFAULT_PRESET)
+        if not isinstance(name, str) or name not in FUZZY_PRESETS:
+            return data  # the field's own validation names the bad value
+        return _merge_preset(FUZZY_PRESETS[name], data)
 
     @field_validator("terms")
     @classmethod
@@ -390,6 +463,28 @@ class FuzzyConfig(BaseModel):
         """
         index = {t: k for k, t in enumerate(self.terms)}
         return tuple(tuple(index[lab] for lab in row.split()) for row in getattr(self.rules, output))
+
+
+def fuzzy_preset(name: str) -> FuzzyConfig:
+    """The ``[fuzzy]`` configuration of a named preset, with nothing overridden.
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`FUZZY_PRESETS` (``"paper"``, ``"integral"``).
+
+    Returns
+    -------
+    FuzzyConfig
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is not a preset (the message lists them).
+    """
+    if name not in FUZZY_PRESETS:
+        raise ValueError(f"fuzzy preset {name!r}: expected one of {', '.join(sorted(FUZZY_PRESETS))}")
+    return FuzzyConfig(preset=name)
 
 
 def _format_validation_error(exc: ValidationError, source: str, prefix: str) -> str:

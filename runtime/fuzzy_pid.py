@@ -16,8 +16,9 @@ bumpless hand-over are the PID's own; this class adds only the gain schedule:
    evaluator clips them to the universe edges);
 3. ``(ΔKp, ΔKi, ΔKd)`` in the universes' units from the exact evaluator, scaled to SI by
    :class:`runtime.fuzzy.DeltaScaling` — by default relative to the base gains this PID runs
-   with, in the paper's proportions (``K = K0·(1 + fraction·ΔK/edge)``: ΔKp ±3.4 %, ΔKi ±37.5 %,
-   ΔKd ±12 % of K0 at the universe edge; a zero base gain stays zero) — added to the base gains and
+   with (``K = K0·(1 + fraction·ΔK/edge)``; paper preset: ΔKp ±3.4 %, ΔKi ±37.5 %, ΔKd ±12 % of K0
+   at the universe edge, the default ``integral`` preset ΔKi ±75 %; a zero base gain stays zero) —
+   added to the base gains and
    bounded by ``gain_limits`` (lower bounds ≥ 0, so a gain never changes sign);
 4. one :meth:`Pid.update` with those gains.  The PID integrates Ki·e, so a change of ΔKi changes
    the slope of the integral term, never its value.

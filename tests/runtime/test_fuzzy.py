@@ -13,6 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from runtime.fuzzy import (
+    DEFAULT_PRESET,
     OUTPUTS,
     PAPER_CENTRES,
     PAPER_RULES,
@@ -21,6 +22,7 @@ from runtime.fuzzy import (
     FuzzyConfigError,
     MamdaniEvaluator,
     exact_centroid,
+    fuzzy_preset,
     load_fuzzy_config,
     parse_fuzzy_config,
 )
@@ -94,7 +96,7 @@ def _brute_mamdani(cfg: FuzzyConfig, e: float, ec: float) -> list[float]:
 
 def test_spot_cells_of_tables_6_to_8():
     """A second, hand transcription of a few cells of the paper (row = e, column = ec)."""
-    cfg = FuzzyConfig()
+    cfg = FuzzyConfig(preset="paper")
     t = {o: cfg.rule_indices(o) for o in OUTPUTS}
     name = {lab: k for k, lab in enumerate(PAPER_TERMS)}
 
@@ -148,16 +150,61 @@ def _rules_with(out: str, row: int, text: str) -> dict:
     return {"rules": {out: rows}}
 
 
-def test_defaults_are_the_paper():
-    cfg = FuzzyConfig()
+def test_paper_preset_is_the_paper():
+    cfg = fuzzy_preset("paper")
     assert cfg.terms == PAPER_TERMS
     for var, c in PAPER_CENTRES.items():
         assert getattr(cfg.universes, var) == c
-    assert cfg.rules.dkp == PAPER_RULES["dkp"]
+    for out in OUTPUTS:
+        assert getattr(cfg.rules, out) == PAPER_RULES[out]
+    assert (cfg.quantisation.e_per_m_s, cfg.quantisation.ec_per_m_s2) == (60.0, 0.3)
+
+
+def test_default_preset_differs_from_the_paper_only_where_documented():
+    """'integral' (the default): Table 7 mirrored, Ki_fraction 0.75, e edge at 5 mm/s; all else the paper's."""
+    cfg, paper = FuzzyConfig(), fuzzy_preset("paper")
+    assert cfg.preset == DEFAULT_PRESET == "integral"
+    assert cfg == fuzzy_preset("integral")
+    # mirrored: the label of every cell is the negated label of the paper's Table 7 cell
+    neg = {t: PAPER_TERMS[len(PAPER_TERMS) - 1 - k] for k, t in enumerate(PAPER_TERMS)}
+    for mine, theirs in zip(cfg.rules.dki, PAPER_RULES["dki"], strict=True):
+        assert mine.split() == [neg[t] for t in theirs.split()]
+    # so its ΔKi is the paper's negated, at every point (the ΔKi universe is symmetric)
+    ev_i, ev_p = MamdaniEvaluator(cfg), MamdaniEvaluator(paper)
+    rng = np.random.default_rng(2)
+    for e, ec in rng.uniform(-0.8, 0.8, (200, 2)):
+        mine, theirs = ev_i.evaluate(e, ec), ev_p.evaluate(e, ec)
+        assert mine[1] == pytest.approx(-theirs[1], rel=1e-12, abs=1e-18)
+        assert (mine[0], mine[2]) == (theirs[0], theirs[2])  # ΔKp and ΔKd are the paper's
+    same = ("terms", "universes", "ec_source", "ec_filter_s", "gain_limits")
+    assert {k for k in same if getattr(cfg, k) != getattr(paper, k)} == set()
+    assert cfg.rules.dkp == paper.rules.dkp and cfg.rules.dkd == paper.rules.dkd
+    assert cfg.scaling.model_dump() == {**paper.scaling.model_dump(), "Ki_fraction": 0.75}
+    assert cfg.quantisation.model_dump() == {**paper.quantisation.model_dump(), "e_per_m_s": 120.0}
+
+
+def test_keys_given_override_the_preset_and_the_rest_comes_from_it():
+    cfg = parse_fuzzy_config({"preset": "paper", "scaling": {"Ki_fraction": 1.0}}, source="press.toml", prefix="fuzzy")
+    paper = fuzzy_preset("paper")
+    assert cfg.scaling.Ki_fraction == 1.0
+    assert cfg.scaling.Kp_fraction == paper.scaling.Kp_fraction  # a sub-table merges key by key
+    assert cfg.rules == paper.rules and cfg.quantisation == paper.quantisation
+    # the default preset fills what a table without "preset" leaves out
+    mine = parse_fuzzy_config({"quantisation": {"ec_per_m_s2": 1.0}})
+    assert mine.quantisation.e_per_m_s == 120.0 and mine.rules.dki == FuzzyConfig().rules.dki
+    # a dump names its preset and every key, so it reloads to the same config
+    assert FuzzyConfig.model_validate(cfg.model_dump()) == cfg
+
+
+def test_unknown_preset_is_refused_by_name():
+    with pytest.raises(FuzzyConfigError, match=r"press.toml: fuzzy.preset: .*'paper' or 'integral'"):
+        parse_fuzzy_config({"preset": "table7"}, source="press.toml", prefix="fuzzy")
+    with pytest.raises(ValueError, match="fuzzy preset 'table7': expected one of integral, paper"):
+        fuzzy_preset("table7")
 
 
 def test_relative_scaling_is_the_papers_proportion_of_the_base_gains():
-    sc = FuzzyConfig().scaling
+    sc = FuzzyConfig(preset="paper").scaling
     u = FuzzyConfig().universes
     assert sc.mode == "relative"
     # ΔK at the universe edge over Table 4's BL gain: 60/1770.9, 0.006/0.016, 6/49.83

@@ -74,14 +74,14 @@ def test_gains_follow_the_rule_base_relative_to_the_base_gains(pid_cfg):
         kps.add(f.gains[0])
         kis.add(f.gains[1])
     assert len(kps) > 50 and len(kis) > 50  # the schedule really moved
-    # and within the paper's proportions: |ΔKi| ≤ 8/9 · 37.5 % of Ki0 (the centroid never reaches the edge)
-    assert max(abs(k - base[1]) for k in kis) <= 8 / 9 * 0.375 * base[1] * (1 + 1e-12)
+    # and within the configured proportion: |ΔKi| ≤ 8/9 · Ki_fraction · Ki0 (the centroid never reaches the edge)
+    assert max(abs(k - base[1]) for k in kis) <= 8 / 9 * sc.Ki_fraction * base[1] * (1 + 1e-12)
 
 
 def test_relative_on_table4_is_the_absolute_scaling_of_0_4_ma():
     """On Table 4's BL gains in SI (× 0.4 mA), ΔK_SI = K0_SI·ΔK/K0_paper = 0.4·ΔK: both modes agree."""
-    rel = FuzzyPid(BL, FuzzyConfig())
-    ab = FuzzyPid(BL, FuzzyConfig(scaling={"mode": "absolute", "si_per_paper_unit": 0.4}))
+    rel = FuzzyPid(BL, FuzzyConfig(preset="paper"))
+    ab = FuzzyPid(BL, FuzzyConfig(preset="paper", scaling={"mode": "absolute", "si_per_paper_unit": 0.4}))
     for c in (rel, ab):
         c.reset(10.0, 0.008, 0.006)
     for sp, m, dt in _signal(200):
