@@ -187,6 +187,10 @@ class ControlLoop:
     def tick(self) -> None:
         """One cycle, then wait for the next absolute deadline (public for tests and the bench)."""
         self.cycle()
+        if self._cycle_start - self._deadline > self.period:
+            # This cycle started late and has counted every deadline it missed: the next one is a
+            # period after its start, or the same stall would be counted again through the carry.
+            self._deadline = self._cycle_start
         self._deadline += self.period
         now = self.clock.now()
         if now > self._deadline + self.period:
@@ -216,6 +220,7 @@ class ControlLoop:
             self._reload_now()
         clock, cmd, inp = self.clock, self.cmd, self.inputs
         t_start = clock.now()
+        self._cycle_start = t_start
         lateness = max(t_start - self._deadline, self._carried_lateness)
         self._carried_lateness = 0.0
         dt = t_start - self._last_t if self.stats.cycles else self.period
@@ -346,6 +351,7 @@ class ControlLoop:
     _connect_error: BaseException | None = None
     _internal_fault: FaultCode = FaultCode.NONE
     _carried_lateness = 0.0
+    _cycle_start = 0.0
 
     def _record(self, t_start, stage, state, speed, dt, io_s) -> None:
         cmd = self.cmd

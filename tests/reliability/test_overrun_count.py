@@ -14,7 +14,7 @@ counts 6 + 5 = 11 ≥ 10 and faults; the effective tolerance is about half the
 configured one.  The fix belongs in ``runtime/loop.py`` (not this suite's to
 change): after a cycle that started late, anchor the next deadline one
 period after that cycle's start, so the carry holds only time lost inside
-the cycle.  The first test is ``xfail(strict=True)`` until then.
+the cycle — done in ``ControlLoop.tick``.
 """
 
 from __future__ import annotations
@@ -59,7 +59,6 @@ def overruns_after_one_stall(stall_s: float) -> tuple[list[int], int, ControlLoo
     return codes, loop.stats.late_cycles, loop
 
 
-@pytest.mark.xfail(strict=True, reason="runtime/loop.py counts one stall twice (lateness, then the carry)")
 @pytest.mark.parametrize("fraction", [0.6, 0.9])
 def test_one_stall_shorter_than_the_overrun_tolerance_does_not_fault(fraction):
     cfg = PressConfig()
