@@ -24,8 +24,12 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from runtime.estimator import EstimatorConfig, VelocityEstimator
+from runtime.hardware import PressState
+from runtime.learning import LearningConfig, build_learning
 from runtime.phased import PhasedController, PhasedPidConfig
 from runtime.pid import Pid
+from runtime.profile import ProfileConfig, SpeedProfile
+from runtime.stages import StageConfig
 
 DT = 0.002
 
@@ -67,12 +71,30 @@ def main(argv: list[str] | None = None) -> int:
     est_ca.reset(positions[0])
     est_cv.reset(positions[0])
     stages = ("FA", "DT", "BL", "FR")
+    # issue 10's terms: pump hold, supply compensation (state interface) and learning (a filled table)
+    state = PressState(fast_pressure_Pa=68e5, main_pressure_Pa=100e5, supply_pressure_Pa=150e5)
+    best_cfg = PhasedPidConfig(pump_hold={"enabled": True}, supply_compensation={"enabled": True})
+    lrn = build_learning(
+        LearningConfig(enabled=True), StageConfig(), SpeedProfile(ProfileConfig()), best_cfg.actuators, DT
+    )
+    for t in lrn.tables.values():
+        t.u = [rng.uniform(-1.0, 1.0) for _ in range(t.n)]
+    plain_terms = PhasedController(PhasedPidConfig(), state=state)
+    best = PhasedController(best_cfg, state=state, learning=lrn)
 
     cases: list[tuple[str, Callable[[int], object]]] = [
         ("(empty timed call)", lambda k: None),
         ("Pid.update", lambda k: pid.update(0.01, speeds[k], dts[k], 12.8)),
         ("Pid.update, gains override", lambda k: pid.update(0.01, speeds[k], dts[k], 12.8, gains[k])),
         ("PhasedController.update, BL", lambda k: phased.update("BL", 0.01, speeds[k], dts[k])),
+        (
+            "PhasedController.update, BL, pressure terms",
+            lambda k: plain_terms.update("BL", 0.01, speeds[k], dts[k], positions[k]),
+        ),
+        (
+            "PhasedController.update, BL, best (issue 10)",
+            lambda k: best.update("BL", 0.01, speeds[k], dts[k], 0.0595 + (positions[k] - 0.06)),
+        ),
         # a stage switch every 500 cycles (once per second at 500 Hz): includes the hand-over resets
         (
             "PhasedController.update, switching",
