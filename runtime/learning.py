@@ -76,15 +76,28 @@ class LearningConfig(BaseModel):
                 raise ValueError(f"lead_s.{k}: must be within 0..0.1 s, got {x}")
         return v
 
+    @field_validator("q_bins")
+    @classmethod
+    def _q_in_range(cls, v: dict[str, int]) -> dict[str, int]:
+        for k, x in v.items():
+            if not 0 <= x <= 50:
+                raise ValueError(f"q_bins.{k}: must be within 0..50, got {x}")
+        return v
+
     gain: float = Field(
         0.5, gt=0.0, le=1.0, allow_inf_nan=False, description="learning gain γ: share of the error corrected per stroke"
     )
     lead_s: dict[StageName, float] = Field(
-        default_factory=lambda: {"FA": 0.016, "DT": 0.016, "BL": 0.016, "FR": 0.024},
+        default_factory=lambda: {"FA": 0.016, "DT": 0.016, "BL": 0.016, "FR": 0.028},
         description="per stage: the error seen this long after a command is attributed to the command's bin [s] "
         "(the loop's delay: actuator and estimator lag; FR's includes the fast oil column's ≈ 10 Hz); 0..0.1",
     )
-    q_bins: int = Field(3, ge=0, le=50, description="Q-filter: zero-phase moving average over ±q_bins bins")
+    q_bins: dict[StageName, int] = Field(
+        default_factory=lambda: {"FA": 3, "DT": 3, "BL": 3, "FR": 2},
+        description="per stage: Q-filter, a zero-phase moving average over ±q_bins bins (0..50; ±3 bins = ±12 ms "
+        "at the plateau; FR's 2 keeps the ejection pulse's edges: chosen by a sweep on the bundled plant, "
+        "docs/beyond-paper.md)",
+    )
     forgetting: float = Field(
         0.02, ge=0.0, lt=1.0, allow_inf_nan=False, description="forgetting φ per stroke (what is not confirmed fades)"
     )
@@ -341,7 +354,7 @@ class StrokeLearning:
                 continue
             t.good = list(t.u)
             if not t.frozen:
-                t.learn(cfg.gain * t.gain_scale, cfg.forgetting, cfg.q_bins)
+                t.learn(cfg.gain * t.gain_scale, cfg.forgetting, cfg.q_bins.get(name, 3))
             t.clear_stroke()
         self.strokes_learnt += 1
 

@@ -56,7 +56,7 @@ def test_table_interpolates_between_bin_centres_and_holds_at_the_edges():
 
 
 def test_learning_cancels_a_disturbance_that_recurs_by_position():
-    lrn = _learning(gain=0.5, lead_s={"BL": TAU}, q_bins=1, forgetting=0.0, bin_s=0.004)
+    lrn = _learning(gain=0.5, lead_s={"BL": TAU}, q_bins={"BL": 1}, forgetting=0.0, bin_s=0.004)
     rms = [_stroke(lrn) for _ in range(10)]
     assert rms[-1] <= 0.5 * rms[0]  # issue 10: after 10 strokes ≤ half of stroke 1
     assert all(r <= 1.1 * rms[0] for r in rms)  # and never worse than the plain controller by > 10 %
@@ -70,7 +70,7 @@ def test_without_learning_nothing_changes():
 
 
 def test_the_guard_reverts_halves_the_gain_and_freezes_a_stage_learning_makes_worse():
-    lrn = _learning(gain=1.0, lead_s={"BL": TAU}, q_bins=0, forgetting=0.0, max_reverts=2)
+    lrn = _learning(gain=1.0, lead_s={"BL": TAU}, q_bins={"BL": 0}, forgetting=0.0, max_reverts=2)
     plain = _stroke(lrn, sign=-1.0)  # stroke 1: empty table, the reference
     rms = [_stroke(lrn, sign=-1.0) for _ in range(12)]
     table = lrn.tables["BL"]
