@@ -33,9 +33,10 @@ RECORD_DTYPE = np.dtype(
         ("target_m_s", "f8"),
         ("pump_rpm", "f4"),
         ("valve_mA", "f4"),
-        ("main_pressure_Pa", "f4"),
-        ("fast_pressure_Pa", "f4"),
-        ("supply_pressure_Pa", "f4"),
+        # f8: a PLC REAL in bar times 1e5 can exceed float32 (a corrupt block is still recorded, as inf-free data)
+        ("main_pressure_Pa", "f8"),
+        ("fast_pressure_Pa", "f8"),
+        ("supply_pressure_Pa", "f8"),
         ("period_s", "f4"),
         ("compute_s", "f4"),
         ("io_s", "f4"),
