@@ -33,7 +33,7 @@ RECORD_DTYPE = np.dtype(
         ("target_m_s", "f8"),
         ("pump_rpm", "f4"),
         ("valve_mA", "f4"),
-        # f8: a PLC REAL in bar times 1e5 can exceed float32 (a corrupt block is still recorded, as inf-free data)
+        # f8: a PLC REAL in bar times 1e5 can exceed the float32 range (a corrupt block is recorded as it came)
         ("main_pressure_Pa", "f8"),
         ("fast_pressure_Pa", "f8"),
         ("supply_pressure_Pa", "f8"),
