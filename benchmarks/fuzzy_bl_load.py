@@ -273,27 +273,13 @@ def _schedule_summary(sched: np.ndarray, config: PressConfig) -> dict[str, Any]:
 
 def apply_fuzzy(config: PressConfig, preset: str | None, sets: list[str]) -> PressConfig:
     """``config`` with its ``[fuzzy]`` table replaced by ``preset`` (if given), then keys overridden by ``sets``."""
-    d = config.model_dump()
+    from fuzzy_vs_pid import apply_sets  # the sibling benchmark's KEY=VALUE overrides (benchmarks/ is on sys.path)
+
     if preset is not None:
+        d = config.model_dump()
         d["fuzzy"] = fuzzy_preset(preset).model_dump()
-    for item in sets:
-        key, eq, value = item.partition("=")
-        if not eq:
-            raise SystemExit(f"--set {item!r}: expected KEY=VALUE")
-        try:
-            val = json.loads(value)
-        except json.JSONDecodeError:
-            val = value
-        node = d["fuzzy"]
-        parts = key.split(".")
-        for p in parts[:-1]:
-            if not isinstance(node.get(p), dict):
-                raise SystemExit(f"--set {key}: no table {p!r} in [fuzzy]")
-            node = node[p]
-        if parts[-1] not in node:
-            raise SystemExit(f"--set {key}: no such key in [fuzzy]")
-        node[parts[-1]] = val
-    return PressConfig.model_validate(d)
+        config = PressConfig.model_validate(d)
+    return apply_sets(config, sets)
 
 
 def _f(v: Any, nd: int = 1) -> str:
