@@ -192,22 +192,28 @@ def test_reload_is_applied_at_idle_not_mid_stroke(tmp_path):
     assert h.loop.cfg is new and h.loop.controller is not before
 
 
+class _Refusing:
+    """The loop's controller, except that every motion update raises ``exc`` (as a controller refusing its inputs)."""
+
+    def __init__(self, real, exc: Exception) -> None:
+        self.real, self.exc = real, exc
+
+    def update(self, stage, target, speed, dt, position_m=float("nan")):
+        if stage is not None:
+            raise self.exc
+        return self.real.update(stage, target, speed, dt, position_m)
+
+    def end_stroke(self, completed):
+        self.real.end_stroke(completed)
+
+
 def test_a_controller_error_latches_fault(tmp_path):
     """An exception in the controller update ends in FAULT INTERNAL, not in motion resuming next cycle."""
     h = Harness(tmp_path)
     assert h.until(lambda: h.stage == Stage.FA, max_s=1.0)
     real = h.loop.controller
 
-    class Broken:
-        def update(self, stage, target, speed, dt, position_m=float("nan")):
-            if stage is not None:
-                raise ValueError("speed_m_s: not finite")
-            return real.update(stage, target, speed, dt, position_m)
-
-        def end_stroke(self, completed):
-            real.end_stroke(completed)
-
-    h.loop.controller = Broken()
+    h.loop.controller = _Refusing(real, ValueError("speed_m_s: not finite"))
     h.ticks(2)
     _assert_safe(h.plc_command())
     h.loop.controller = real
@@ -224,16 +230,7 @@ def test_a_control_fault_is_published_with_its_own_code(tmp_path):
     assert h.until(lambda: h.stage == Stage.FA, max_s=1.0)
     real = h.loop.controller
 
-    class Unfit:
-        def update(self, stage, target, speed, dt, position_m=float("nan")):
-            if stage is not None:
-                raise ControlFaultError(FaultCode.BACKPRESSURE_TIMEOUT, "fast pressure not built")
-            return real.update(stage, target, speed, dt, position_m)
-
-        def end_stroke(self, completed):
-            real.end_stroke(completed)
-
-    h.loop.controller = Unfit()
+    h.loop.controller = _Refusing(real, ControlFaultError(FaultCode.BACKPRESSURE_TIMEOUT, "fast pressure not built"))
     h.ticks(1)
     cmd = h.plc_command()
     _assert_safe(cmd)
