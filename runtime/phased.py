@@ -577,6 +577,10 @@ class PhasedController:
             Unknown stage, ``dt <= 0``, a non-finite input or a non-finite
             pressure in the state interface; nothing is changed (the loop then
             faults and calls :meth:`safe`).
+        runtime.faults.ControlFaultError
+            (a ``ValueError``) ``BACKPRESSURE_TIMEOUT`` from the pump hold: the
+            fast pressure not built in BL, or not carrying the slide at the
+            BL → FR release; nothing is commanded.
         """
         if stage is None:
             if self.learning is not None:
@@ -604,6 +608,16 @@ class PhasedController:
                 p_s = self._pressure("supply_pressure_Pa")
             if self._hold is not None:
                 p_f = self._pressure("fast_pressure_Pa")
+        prev = self._stage
+        entering = stage != prev
+        # the checks that can refuse the cycle, before anything changes
+        if self._hold is not None:
+            if pump and entering and prev == "BL":
+                self._hold.check_release(p_f)
+            elif not pump:
+                if entering:
+                    self._hold.reset(self.outputs.pump_rpm)
+                self._hold.check_build(p_f, dt)
         out = self.outputs
         ff = self.feedforward_for(stage, target_m_s)
         lrn = self.learning
@@ -612,13 +626,9 @@ class PhasedController:
                 ff += lrn.step(stage, position_m, target_m_s - speed_m_s)
             else:
                 lrn.idle()
-        prev = self._stage
-        entering = stage != prev
         same_actuator = entering and prev is not None and (prev != "BL") == pump
         self._dirty = True  # from here on a controller may have changed
         if pump:
-            if entering and prev == "BL" and self._hold is not None:
-                self._hold.check_release(p_f)  # raises before anything is commanded: the loop faults safe
             u = self._pump_cycle(stage, ctl, target_m_s, speed_m_s, dt, ff, p_f, entering, same_actuator)
             out.pump_rpm = u
             out.valve_mA = 0.0
@@ -629,8 +639,6 @@ class PhasedController:
                     self._comp.reset(p_m)
                 if self._supply is not None:
                     self._supply.reset(p_s, p_m)
-                if self._hold is not None:
-                    self._hold.reset(out.pump_rpm)
             if self._comp is not None:
                 ff += self._valve_gain * self._comp.update(p_m, dt)
             u = ctl.update(target_m_s, speed_m_s, dt, ff)

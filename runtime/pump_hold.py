@@ -120,8 +120,8 @@ class PumpHold:
                 "carries the slide: not released into FR",
             )
 
-    def update(self, target_m_s: float, fast_Pa: float, dt: float) -> float:
-        """One cycle: the pump command [rpm] (inputs checked by the caller).
+    def check_build(self, fast_Pa: float, dt: float) -> None:
+        """One BL cycle of the build-up watch: raise unless the pressure is built once it should be.
 
         Raises
         ------
@@ -138,7 +138,10 @@ class PumpHold:
                 f"fast pressure {fast_Pa / 1e5:.1f} bar, {short / 1e5:.1f} bar short of the hold pressure "
                 f"{self.elapsed_s:.3f} s into BL",
             )
-        n = self._k_v * target_m_s + self._gain * short
+
+    def update(self, target_m_s: float, fast_Pa: float, dt: float) -> float:
+        """One cycle: the pump command [rpm] (inputs checked by the caller; :meth:`check_build` first)."""
+        n = self._k_v * target_m_s + self._gain * (self._hold - fast_Pa)
         step = self._slew * dt
         last = self.rpm
         n = min(max(n, last - step, -self._max), last + step, self._max)

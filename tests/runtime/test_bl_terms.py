@@ -111,10 +111,14 @@ def test_back_pressure_not_built_in_time_faults_and_is_not_released_into_fr():
     h = _hold(build_timeout_s=0.1, tolerance_Pa=10e5)
     h.reset(0.0)
     for _ in range(49):  # 0.098 s: still building, no fault
+        h.check_build(30e5, DT)
         h.update(0.010, 30e5, DT)
     with pytest.raises(ControlFaultError) as exc:
-        h.update(0.010, 30e5, DT)
+        h.check_build(30e5, DT)
     assert exc.value.code == FaultCode.BACKPRESSURE_TIMEOUT
+    h.reset(0.0)
+    for _ in range(100):  # built: no fault however long BL lasts
+        h.check_build(60e5, DT)
     h.check_release(50e5)  # within tolerance of (m·g − F_b)/A_f: released
     with pytest.raises(ControlFaultError, match="not released into FR"):
         h.check_release(40e5)
