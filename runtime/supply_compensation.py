@@ -21,7 +21,11 @@ once instead of chasing the pressure; ``p_m,f`` is the main pressure through a
 first-order filter (its oil column rings at ≈ 90 Hz; the valve follows 25 Hz).
 The scale is bounded so that a
 wrong pressure reading cannot more than triple or cut to a third what the
-speed loop asks for.  Not in the paper (its model holds Δp with a pressure
+speed loop asks for.  A lead-lag ``(1 + T1·s)/(1 + T2·s)`` on the result
+(``spool_lead_s``, ``spool_lag_s``: 6 ms / 2 ms) speeds up the spool, a 25 Hz,
+ζ 0.7 second-order lag; what it still cannot do is close as fast as Δp
+doubles — measured on the plant, a +40–50 % flow spike of ≈ 15 ms is left at
+each switch (docs/beyond-paper.md).  Not in the paper (its model holds Δp with a pressure
 compensator in series with YB1, which this press does not have by default).
 Pure Python floats, no allocation per cycle.
 """
