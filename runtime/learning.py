@@ -324,6 +324,26 @@ class StrokeLearning:
         self._line[self._pos] = None
         self._pos = (self._pos + 1) % len(self._line)
 
+    def summary(self) -> dict:
+        """What an operator log line says after a stroke: counters, and per stage rms, gain scale, frozen."""
+        return {
+            "strokes_learnt": self.strokes_learnt,
+            "strokes_rejected": self.strokes_rejected,
+            "reverts": self.reverts,
+            "stages": {
+                name: {
+                    "rms_mm_s": None if math.isnan(self.last_rms.get(name, math.nan)) else round(
+                        1e3 * self.last_rms[name], 3
+                    ),
+                    "reference_rms_mm_s": None if t.reference_rms is None else round(1e3 * t.reference_rms, 3),
+                    "gain_scale": t.gain_scale,
+                    "frozen": t.frozen,
+                    "max_abs": round(max(abs(v) for v in t.u), 3),
+                }
+                for name, t in self.tables.items()
+            },
+        }
+
     def end_stroke(self, completed: bool) -> None:
         """Learn from the stroke that just ended (``completed``), or drop it (a fault: frozen)."""
         cfg = self.config

@@ -382,14 +382,14 @@ class ControlLoop:
             # span to the writer only once that record is committed.
             self._stroke_done = (self.stats.strokes, self._stroke_first)
             self._stroke_first = -1
-            self.controller.end_stroke(completed=True)
+            self._log_learning(self.controller.end_stroke(completed=True))
             if self._pending_config is not None:
                 self._reload_now()
             # Between strokes: young-generation collection only, never mid-stroke.
             gc.collect(0)
         elif dst in (Stage.FAULT, Stage.HALT):
             if self._stroke_first >= 0:
-                self.controller.end_stroke(completed=False)
+                self._log_learning(self.controller.end_stroke(completed=False))
             self._stroke_first = -1
             self.stats.faults.append((self.inputs.t_s, int(res.fault_code), res.cause))
         elif dst == Stage.IDLE and self._pending_config is not None:
@@ -403,6 +403,10 @@ class ControlLoop:
             position_mm=round(self.inputs.position_m * 1e3, 3),
             speed_mm_s=round(self.inputs.speed_m_s * 1e3, 2),
         )
+
+    def _log_learning(self, summary: dict | None) -> None:
+        if summary is not None:
+            self.log.info("learning_update", **summary)
 
     def _reload_now(self) -> None:
         cfg, self._pending_config = self._pending_config, None

@@ -655,10 +655,15 @@ class PhasedController:
         self.feedforward = ff
         return out
 
-    def end_stroke(self, completed: bool) -> None:
-        """A stroke ended (``completed``, or cut by a fault): the learning updates or drops it."""
-        if self.learning is not None:
-            self.learning.end_stroke(completed)
+    def end_stroke(self, completed: bool) -> dict | None:
+        """A stroke ended (``completed``, or cut by a fault): the learning updates or drops it.
+
+        Returns the learning's :meth:`~runtime.learning.StrokeLearning.summary` (None without learning).
+        """
+        if self.learning is None:
+            return None
+        self.learning.end_stroke(completed)
+        return self.learning.summary()
 
     def _hand_over(self, ctl: StageController, target: float, speed: float) -> None:
         """Start ``ctl`` after an actuator change or from rest (nothing carried over)."""

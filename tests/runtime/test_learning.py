@@ -127,3 +127,14 @@ def test_bad_config_is_refused_naming_the_field():
         LearningConfig(stages=["XX"])
     with pytest.raises(ValueError, match="extra"):
         LearningConfig(gian=0.5)
+
+
+def test_summary_says_what_an_operator_needs():
+    lrn = _learning(gain=0.5, lead_s={"BL": TAU})
+    first = _stroke(lrn)
+    _stroke(lrn)
+    s = lrn.summary()
+    assert s["strokes_learnt"] == 2 and s["reverts"] == 0 and s["strokes_rejected"] == 0
+    bl = s["stages"]["BL"]
+    assert bl["reference_rms_mm_s"] == pytest.approx(1e3 * first, rel=0.05)  # the plain stroke's (estimate = truth)
+    assert bl["rms_mm_s"] < bl["reference_rms_mm_s"] and bl["max_abs"] > 0.0 and not bl["frozen"]
