@@ -235,7 +235,9 @@ class ControlLoop:
         state = self.hw.state
         link_ok = self.link.connected and self._connect_thread is None
         if not link_ok:
-            fault = fault or FaultCode.LINK_DOWN
+            # a write that failed last cycle names its cause (LINK_TIMEOUT on a frozen PLC), else the link is down
+            fault = fault or self._write_fault or FaultCode.LINK_DOWN
+            self._write_fault = FaultCode.NONE
             self._maybe_reconnect(t_start)
         else:
             t_io = clock.now()
@@ -315,6 +317,7 @@ class ControlLoop:
             try:
                 self.hw.write(cmd)
             except LinkError as exc:
+                self._write_fault = _link_fault(exc)
                 self._on_link_lost(t_start, exc)
             io_s += clock.now() - t_io
 
@@ -352,6 +355,7 @@ class ControlLoop:
     _internal_fault: FaultCode = FaultCode.NONE
     _carried_lateness = 0.0
     _cycle_start = 0.0
+    _write_fault: FaultCode = FaultCode.NONE
 
     def _record(self, t_start, stage, state, speed, dt, io_s) -> None:
         cmd = self.cmd

@@ -250,3 +250,25 @@ def test_learning_learns_from_completed_strokes_and_a_reload_starts_afresh(tmp_p
     h.loop.request_reload(h.cfg.model_copy(deep=True))  # a new config (a new part): new, empty tables
     assert h.until(lambda: h.loop.controller.learning is not lrn, max_s=2.0)
     assert all(t.is_zero for t in h.loop.controller.learning.tables.values())
+
+
+def test_a_write_that_times_out_is_published_as_link_timeout_not_link_down(tmp_path):
+    """A PLC that freezes between the cycle's read and its write: the fault names the time-out."""
+    from runtime.link import LinkTimeoutError
+
+    h = Harness(tmp_path)
+    assert h.until(lambda: h.stage == Stage.FA, max_s=1.0)
+    link = h.loop.link
+    real_write = link.write_block
+    calls = {"n": 0}
+
+    def write_times_out_once(data):
+        calls["n"] += 1
+        if calls["n"] == 1:
+            raise LinkTimeoutError("no answer within io_timeout_s (test)")
+        return real_write(data)
+
+    link.write_block = write_times_out_once
+    h.ticks(3)
+    assert h.stage == Stage.FAULT and h.loop.machine.fault_code == FaultCode.LINK_TIMEOUT
+    assert h.loop.stats.faults[-1][1] == int(FaultCode.LINK_TIMEOUT)
