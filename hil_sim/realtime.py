@@ -21,7 +21,6 @@ soft-PLC out of their own GIL.
 
 from __future__ import annotations
 
-import collections
 import json
 import os
 import queue
@@ -33,6 +32,7 @@ import time
 from collections.abc import Iterable, Sequence
 from typing import Any
 
+import numpy as np
 import structlog
 from pydantic import BaseModel
 
@@ -152,7 +152,11 @@ class RealtimeSim:
         self._state_lock = threading.Lock()
         self._t0 = 0.0
         self._wall_end: float | None = None
-        self._lags: collections.deque[float] = collections.deque(maxlen=_LAG_WINDOW)
+        # a preallocated ring, not a deque: status() takes percentiles with numpy in ~1 ms instead of sorting a
+        # Python list for ~18 ms while holding the GIL the scan thread needs
+        self._lags = np.zeros(_LAG_WINDOW)
+        self._lag_i = 0
+        self._lag_n = 0
         self.max_lag_s = 0.0
         self.lag_s = 0.0
         self.wakes = 0
@@ -212,7 +216,11 @@ class RealtimeSim:
                     lag = now - drv.t
                     self.wakes += 1
                     self.lag_s = lag
-                    self._lags.append(lag)
+                    i = self._lag_i
+                    self._lags[i] = lag
+                    self._lag_i = (i + 1) % _LAG_WINDOW
+                    if self._lag_n < _LAG_WINDOW:
+                        self._lag_n += 1
                     if lag > self.max_lag_s:
                         self.max_lag_s = lag
                     while drv.k < k_due and not self._stop.is_set():
@@ -258,7 +266,8 @@ class RealtimeSim:
             wall = self._wall_end
         else:
             wall = time.perf_counter() - self._t0
-        lags = sorted(self._lags.copy())  # deque.copy is atomic under the GIL; iterating is not
+        n = self._lag_n
+        med, p99 = np.percentile(self._lags[:n], [50.0, 99.0], method="lower") if n else (0.0, 0.0)
         p = self.plant
         return {
             "t_s": drv.t,
@@ -266,8 +275,8 @@ class RealtimeSim:
             "drift_pct": 100.0 * (wall - drv.t) / wall if wall > 0 else 0.0,
             "lag_s": self.lag_s,
             "max_lag_s": self.max_lag_s,
-            "lag_median_s": lags[len(lags) // 2] if lags else 0.0,
-            "lag_p99_s": lags[min(len(lags) - 1, int(0.99 * len(lags)))] if lags else 0.0,
+            "lag_median_s": float(med),
+            "lag_p99_s": float(p99),
             "wakes": self.wakes,
             "bursts_split": self.bursts_split,
             "scans": self.plc.scans,
