@@ -452,7 +452,9 @@ class ControlLoop:
     def _on_link_lost(self, t: float, exc: LinkError) -> None:
         self.link.close()
         self.log.error("plc_link_lost", error=str(exc), kind=type(exc).__name__)
-        self._next_reconnect = t + self.cfg.plc.reconnect_initial_s
+        # one attempt at once (a dropped connection to a live PLC is back within a cycle or two, and the PLC
+        # gets the safe block that much sooner), then the doubling back-off
+        self._next_reconnect = t
         self._backoff = self.cfg.plc.reconnect_initial_s
 
     def _maybe_reconnect(self, t: float) -> None:
