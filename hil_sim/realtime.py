@@ -21,6 +21,7 @@ soft-PLC out of their own GIL.
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import queue
@@ -430,6 +431,11 @@ def serve_forever(
             out.flush()
 
     port = sim.start()
+    # What exists now (numpy, numba, the plant, the server) lives as long as the process: frozen out of the
+    # collector, a full collection no longer walks it and holds the GIL the scan thread needs for
+    # milliseconds (an S7-1200 does not pause; the soak saw stale heartbeats with no host stall).
+    gc.collect()
+    gc.freeze()
     emit({"event": "listening", "host": sim.host, "port": port, "pid": os.getpid()})
     if control:
         threading.Thread(
