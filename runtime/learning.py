@@ -32,8 +32,8 @@ Frozen on any fault: a stroke that did not complete teaches nothing (its
 accumulators are dropped, the tables are kept).  Reset on every config change
 (the loop builds a new controller on reload: a new part means new stage
 positions, so a new config) and on service start (tables are not persisted).
-Per cycle: a table look-up, an interpolation and two list updates — no
-allocation; the update runs once per stroke, at IDLE.
+Per cycle: a table look-up, an interpolation and a few list stores — no
+container is allocated; the update runs once per stroke, at IDLE.
 """
 
 from __future__ import annotations
@@ -284,10 +284,12 @@ class StrokeLearning:
         for s, t in self.tables.items():
             # a command acts on the next sample at the earliest: at least one cycle
             t.lag = max(1, round(config.lead_s.get(s, 0.016) / period_s))
-        # delay line of (table, bin) of the last commands (None where no learning stage commanded), long enough
-        # for the longest lag; a stage reads the slot its own lag back
+        # delay line of the last commands: their table (None where no learning stage commanded) and bin, in two
+        # lists so that a cycle stores, not allocates; long enough for the longest lag, a stage reads the slot
+        # its own lag back
         n = max((t.lag for t in self.tables.values()), default=1) + 1
-        self._line: list[tuple[StageTable, int] | None] = [None] * n
+        self._line: list[StageTable | None] = [None] * n
+        self._bins: list[int] = [0] * n
         self._pos = 0
         self._clip = config.error_clip_m_s
         self.strokes_learnt = 0
@@ -304,18 +306,18 @@ class StrokeLearning:
         """
         table = self.tables.get(stage)
         line, i = self._line, self._pos
-        if table is not None:
-            # the command of this stage's lag cycles ago (None or another stage's: nothing to attribute)
-            old = line[(i - table.lag) % len(line)]
-            if old is not None and old[0] is table:
-                c = self._clip
-                table.add(old[1], c if error_m_s > c else (-c if error_m_s < -c else error_m_s))
-        else:
+        if table is None:
             line[i] = None
             self._pos = (i + 1) % len(line)
             return 0.0
+        # the command of this stage's lag cycles ago (None or another stage's: nothing to attribute)
+        k = (i - table.lag) % len(line)
+        if line[k] is table:
+            c = self._clip
+            table.add(self._bins[k], c if error_m_s > c else (-c if error_m_s < -c else error_m_s))
         table.add_rms(error_m_s)
-        line[i] = (table, table.bin_of(position_m))
+        line[i] = table
+        self._bins[i] = table.bin_of(position_m)
         self._pos = (i + 1) % len(line)
         return table.value(position_m)
 
