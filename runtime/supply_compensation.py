@@ -144,6 +144,8 @@ class SupplyCompensation:
         "_nom",
         "_pm",
         "_ps",
+        "_t1",
+        "_t2",
         "_tf",
         "config",
         "drop_Pa",
@@ -159,6 +161,8 @@ class SupplyCompensation:
         self._max = config.max_scale
         self._tf = config.filter_s
         self._lag = config.supply_lag_s
+        self._t1 = config.spool_lead_s
+        self._t2 = config.spool_lag_s
         self._ll_in = self._ll_out = math.nan
         self.reset(config.nominal_drop_Pa, 0.0)
 
@@ -192,9 +196,9 @@ class SupplyCompensation:
         """The compensated current: the part above the bias scaled, spool lead applied, clamped to 0..valve_max_mA."""
         b = self._bias
         i = b + (current_mA - b) * self.scale if current_mA > b else current_mA
-        t1 = self.config.spool_lead_s
+        t1 = self._t1
         if t1 > 0.0 and dt > 0.0:
-            t2 = self.config.spool_lag_s
+            t2 = self._t2
             if self._ll_in != self._ll_in:  # NaN: first cycle
                 self._ll_in = self._ll_out = i
             # backward Euler of (1 + T1 s)/(1 + T2 s)
