@@ -556,8 +556,9 @@ def main(argv: list[str] | None = None) -> int:
         help="realtime: SCHED_FIFO priority of the host-stall probes (default: the loop's + 10, or 60; "
         "0: normal priority; falls back to normal priority, and says so, when not permitted)",
     )
-    ap.add_argument("--stall-threshold-ms", type=float, default=5.0,
-                    help="realtime: record probe gaps longer than the 1 ms sleep plus this (default 5)")
+    ap.add_argument("--stall-threshold-ms", type=float, default=0.5,
+                    help="realtime: record probe gaps longer than the 1 ms sleep plus this (default 0.5: a vCPU "
+                    "taken away in pieces of a few ms is seen too)")
     ap.add_argument("--sample-every-s", type=float, default=10.0,
                     help="realtime: sample the load average (and the provisional classification) every S seconds")
     ap.add_argument("--live-json", default=None, metavar="PATH",

@@ -12,7 +12,9 @@ One probe process per CPU the soak may use, pinned to that CPU, at
 and the summary says so).  Each sleeps ``sleep_s`` (1 ms) in a loop on
 ``CLOCK_MONOTONIC`` (``time.monotonic``, the clock of the loop's fault
 timestamps) and records every wake whose gap to the previous wake exceeds the
-sleep by more than ``threshold_s`` (5 ms).  Separate processes, not threads of
+sleep by more than ``threshold_s`` (0.5 ms: a hypervisor often takes a vCPU
+away in pieces of 1-5 ms, which a coarser threshold would not see, and on
+this machine the probes then record ≈ 1 gap a second per CPU).  Separate processes, not threads of
 the soak: a probe thread would share the loop's GIL, and a GIL hold in the
 soak process would then pass for a host stall.  A stall on a probe's CPU
 stops the probe there, whatever runs on it.
@@ -293,7 +295,7 @@ def _probe_main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cpu", type=int, default=None)
     ap.add_argument("--fifo", type=int, default=0)
     ap.add_argument("--sleep-s", type=float, default=0.001)
-    ap.add_argument("--threshold-s", type=float, default=0.005)
+    ap.add_argument("--threshold-s", type=float, default=0.0005)
     args = ap.parse_args(argv)
     import gc
 
@@ -345,7 +347,7 @@ class StallProbe:
         Record gaps longer than ``sleep_s + threshold_s``.
     """
 
-    def __init__(self, fifo: int = 0, cpus: Iterable[int] | None = None, threshold_s: float = 0.005,
+    def __init__(self, fifo: int = 0, cpus: Iterable[int] | None = None, threshold_s: float = 0.0005,
                  sleep_s: float = 0.001) -> None:
         self.fifo, self.threshold_s, self.sleep_s = fifo, threshold_s, sleep_s
         self.cpus = sorted(cpus if cpus is not None else os.sched_getaffinity(0))
