@@ -645,7 +645,7 @@ class PhasedController:
             if self._supply is not None:
                 # the PID and the feed-forward speak nominal-Δp current (a flow demand); the valve gets the
                 # current that delivers it at the measured drop
-                self._supply.update(p_s, p_m, dt)
+                self._supply.update(p_s, p_m, dt, self._state.source_stage)
                 u = self._supply.apply(u, self.config.BL.output_max, dt)
             self.pressure_rpm = 0.0
             out.valve_mA = u

@@ -27,6 +27,24 @@ speed loop asks for.  A lead-lag ``(1 + T1·s)/(1 + T2·s)`` on the result
 doubles — measured on the plant, a +40–50 % flow spike of ≈ 15 ms is left at
 each switch (docs/beyond-paper.md).  Not in the paper (its model holds Δp with a pressure
 compensator in series with YB1, which this press does not have by default).
+
+Switch preview (``preview_s`` > 0).  The PLC switches the source by a fixed
+rule on the pressures the PC reads too: up when the selected stage's gas
+pressure ``p_k`` (the settled inlet pressure) falls within
+``switch_up_Pa`` of the main pressure, down when the stage below would give
+more than ``switch_down_Pa`` (``source_stage`` in the PLC block names the
+stage).  Watching ``p_s − p_m`` approach the rule's margin, the compensation
+predicts the switch's time ``T``; when it falls inside the preview horizon
+``H``, the scale moves from the present drop's towards the one for the drop
+the valve will see after the switch, ``p_new − (p_m + ṗ_m·T)``, in proportion
+``1 − T/H`` — so the spool starts closing (or opening) about its own delay
+*before* the switch instead of after it, and an error of a few ms in ``T``
+(the main oil column rings) costs a little, not a step at the wrong time.  ``p_new`` is the
+new stage's gas pressure as last seen on this press: every stage's settled
+inlet pressure is remembered while it is selected (stages do not change while
+disconnected, apart from the charging pumps' few bar); a stage not yet seen
+gets no preview.  The memory outlives strokes and :meth:`reset` — it is what
+the press told — but not a new controller (a reload relearns it in a stroke).
 Pure Python floats, no allocation per cycle.
 """
 
@@ -105,6 +123,54 @@ class SupplyCompensationConfig(BaseModel):
         description="lag time constant T2 of that lead-lag [s] (T1/T2 bounds its high-frequency gain)",
     )
 
+    preview_s: float = Field(
+        0.010,
+        ge=0.0,
+        le=0.05,
+        allow_inf_nan=False,
+        description="switch preview horizon [s]: when the source's next stage switch is predicted within this "
+        "time (from the switching rule below and the measured pressures), the valve is set for the drop after "
+        "the switch (0 = off: react once the switch is seen; 10 ms ≈ the spool's 9 ms lag and a cycle)",
+    )
+    switch_up_Pa: float = Field(
+        15e5,
+        gt=0.0,
+        allow_inf_nan=False,
+        description="the PLC's source rule: it selects the next stage up when the selected stage's pressure is "
+        "within this of the main pressure [Pa] (bundled soft-PLC: 15 bar)",
+    )
+    switch_down_Pa: float = Field(
+        45e5,
+        gt=0.0,
+        allow_inf_nan=False,
+        description="the PLC's source rule: it selects the stage below when that stage's pressure exceeds the "
+        "main pressure by more than this [Pa] (bundled soft-PLC: 45 bar)",
+    )
+    reading_age_s: float = Field(
+        0.002,
+        ge=0.0,
+        le=0.02,
+        allow_inf_nan=False,
+        description="how much older the main pressure the PC reads is than the one the PLC applies its rule to "
+        "[s] (a scan and the read: ≈ 2 ms); the prediction extrapolates over it",
+    )
+    settle_s: float = Field(
+        0.030,
+        gt=0.0,
+        le=1.0,
+        allow_inf_nan=False,
+        description="a stage's inlet pressure is remembered as its gas pressure from this long after it was "
+        "selected [s] (3 × the inlet's 10 ms lag)",
+    )
+    rate_filter_s: float = Field(
+        0.004,
+        gt=0.0,
+        le=0.1,
+        allow_inf_nan=False,
+        description="first-order filter on the pressure rates the switch prediction extrapolates with [s] (the "
+        "main oil column rings at ≈ 90 Hz)",
+    )
+
     @model_validator(mode="after")
     def _drop_order(self) -> SupplyCompensationConfig:
         if self.min_drop_Pa >= self.nominal_drop_Pa:
@@ -130,11 +196,19 @@ class SupplyCompensation:
     scale : float
         The last scale (1 before the first update).
     drop_Pa : float
-        The predicted pressure drop ``Δp̂`` of the last update.
+        The pressure drop the last update set the valve for (``Δp̂``, or the
+        switch preview's blend).
+    previewed : int
+        Cycles in which a predicted switch set the drop (a counter for
+        tests and traces).
     """
 
     __slots__ = (
+        "_age",
         "_bias",
+        "_dn",
+        "_gas",
+        "_horizon",
         "_lag",
         "_ll_in",
         "_ll_out",
@@ -143,12 +217,21 @@ class SupplyCompensation:
         "_min_drop",
         "_nom",
         "_pm",
+        "_pm_rate",
+        "_pm_raw",
         "_ps",
+        "_ps_rate",
+        "_rate_tf",
+        "_settle",
+        "_since",
+        "_stage",
         "_t1",
         "_t2",
         "_tf",
+        "_up",
         "config",
         "drop_Pa",
+        "previewed",
         "scale",
     )
 
@@ -163,6 +246,17 @@ class SupplyCompensation:
         self._lag = config.supply_lag_s
         self._t1 = config.spool_lead_s
         self._t2 = config.spool_lag_s
+        self._horizon = config.preview_s
+        self._up = config.switch_up_Pa
+        self._dn = config.switch_down_Pa
+        self._settle = config.settle_s
+        self._rate_tf = config.rate_filter_s
+        self._age = config.reading_age_s
+        # gas pressure of source stages 1..5 as last seen (index 0 unused); NaN = not seen yet
+        self._gas = [math.nan] * 6
+        self._stage = 0
+        self._since = 0.0
+        self.previewed = 0
         self._ll_in = self._ll_out = math.nan
         self.reset(config.nominal_drop_Pa, 0.0)
 
@@ -170,6 +264,8 @@ class SupplyCompensation:
         """Restart at the measured pressures (stage entry: no lag, no rate on the first cycle)."""
         self._ps = supply_Pa
         self._pm = main_Pa
+        self._pm_rate = self._ps_rate = 0.0
+        self._pm_raw = main_Pa
         self.drop_Pa = supply_Pa - main_Pa
         self.scale = self._scale(self.drop_Pa)
         self._ll_in = self._ll_out = math.nan
@@ -178,19 +274,79 @@ class SupplyCompensation:
         s = math.sqrt(self._nom / max(drop, self._min_drop))
         return min(max(s, self._min), self._max)
 
-    def update(self, supply_Pa: float, main_Pa: float, dt: float) -> float:
-        """Advance one cycle; return the scale (inputs checked by the caller)."""
+    def update(self, supply_Pa: float, main_Pa: float, dt: float, source_stage: int = 0) -> float:
+        """Advance one cycle; return the scale (inputs checked by the caller).
+
+        ``source_stage`` is the PLC's selected accumulator stage (1..5; 0 or
+        anything else: unknown, no preview this cycle).
+        """
         tf = self._tf
         # backward-Euler low-pass: stable for any dt
-        pm = (tf * self._pm + dt * main_Pa) / (tf + dt)
+        pm_prev = self._pm
+        pm = (tf * pm_prev + dt * main_Pa) / (tf + dt)
         self._pm = pm
-        ps_final = supply_Pa + self._lag * (supply_Pa - self._ps) / dt
+        ps_rate = (supply_Pa - self._ps) / dt
         self._ps = supply_Pa
-        d = ps_final - pm
+        d = supply_Pa + self._lag * ps_rate - pm
+        if self._horizon > 0.0:
+            d = self._preview(supply_Pa, main_Pa, ps_rate, dt, source_stage, d)
         self.drop_Pa = d
         s = self._scale(d)
         self.scale = s
         return s
+
+    def _preview(self, ps: float, pm_raw: float, ps_rate: float, dt: float, k: int, d: float) -> float:
+        """The drop to set the valve for, with the source's next switch foreseen (see the module docstring)."""
+        a = dt / (self._rate_tf + dt)
+        self._pm_rate += a * ((pm_raw - self._pm_raw) / dt - self._pm_rate)
+        self._pm_raw = pm_raw
+        self._ps_rate += a * (ps_rate - self._ps_rate)
+        if not 1 <= k <= 5:
+            self._stage = 0
+            return d
+        gas = self._gas
+        if k != self._stage:
+            self._stage = k
+            self._since = 0.0
+        else:
+            self._since += dt
+        pm = self._pm
+        if self._since < self._settle:
+            # just switched: the inlet is still on its way to the stage's pressure, so the rule's margin is not
+            # measurable yet; to a stage seen before the valve goes at once
+            return gas[k] - pm if gas[k] == gas[k] else d
+        gas[k] = ps  # settled: the inlet is at the stage's gas pressure
+        rate = self._pm_rate
+        h = self._horizon
+        # the PLC judges its rule on pressures a little newer than this reading
+        now = pm_raw + rate * self._age
+        if k < 5 and gas[k + 1] == gas[k + 1]:
+            # up: the margin p_k − p_m − switch_up closes at the main pressure's rise (minus the gas's fall)
+            closing = rate - self._ps_rate
+            margin = ps - now - self._up
+            if closing > 0.0 and margin < closing * h:
+                t = max(margin, 0.0) / closing
+                self.previewed += 1
+                return self._blend(d, gas[k + 1] - (pm + rate * t), t / h)
+        if k > 1 and gas[k - 1] == gas[k - 1] and rate < 0.0:
+            # down: the stage below takes over when it exceeds the falling main pressure by switch_down
+            margin = self._dn - (gas[k - 1] - now)
+            if margin < -rate * h:
+                t = max(margin, 0.0) / -rate
+                self.previewed += 1
+                return self._blend(d, gas[k - 1] - (pm + rate * t), t / h)
+        return d
+
+    def _blend(self, d_now: float, d_after: float, frac: float) -> float:
+        """The drop whose scale is ``frac`` of the way from the after-switch scale back to the present one.
+
+        ``frac`` = time to the switch / horizon: the valve is moved over the
+        horizon, not at its edge — the predicted time is uncertain by a few
+        ms (the main oil column rings), and a step at the wrong moment is a
+        speed step of its own.
+        """
+        s = frac * self._scale(d_now) + (1.0 - frac) * self._scale(d_after)
+        return self._nom / (s * s)
 
     def apply(self, current_mA: float, valve_max_mA: float, dt: float = 0.0) -> float:
         """The compensated current: the part above the bias scaled, spool lead applied, clamped to 0..valve_max_mA."""

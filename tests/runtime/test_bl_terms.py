@@ -20,6 +20,7 @@ class State:
     fast_pressure_Pa: float = 68e5
     main_pressure_Pa: float = 0.0
     supply_pressure_Pa: float = 55e5
+    source_stage: int = 0
 
 
 # ---------------------------------------------------------------------------
@@ -71,6 +72,122 @@ def test_spool_lead_has_unit_dc_gain_and_leads_a_step():
     for _ in range(200):
         last = c.apply(20.0, 40.0, DT)
     assert last == pytest.approx(20.0, abs=1e-6)
+
+
+def _preview(h: float = 0.008) -> SupplyCompensation:
+    cfg = SupplyCompensationConfig(
+        enabled=True, supply_lag_s=0.0, filter_s=0.0, spool_lead_s=0.0, preview_s=h, reading_age_s=0.0
+    )
+    return SupplyCompensation(cfg, bias_mA=0.5)
+
+
+def _hold_stage(c: SupplyCompensation, stage: int, p_s: float, p_m: float, seconds: float = 0.05) -> None:
+    for _ in range(round(seconds / DT)):
+        c.update(p_s, p_m, DT, stage)
+
+
+def _scale(drop: float) -> float:
+    return math.sqrt(55e5 / drop)
+
+
+def _ramp(c: SupplyCompensation, stage: int, p_s: float, p_m: float, rate: float, until) -> list[tuple[float, float]]:
+    """Main pressure ramping at ``rate`` from ``p_m``: (p_m, scale) per cycle while ``until(p_m)`` is false."""
+    out = []
+    while not until(p_m):
+        p_m += rate * DT
+        out.append((p_m, c.update(p_s, p_m, DT, stage)))
+    return out
+
+
+def test_preview_moves_the_valve_towards_the_drop_after_a_foreseen_up_switch():
+    """Main pressure rising at 450 bar/s towards the PLC's rule p_k − p_m < 15 bar: the switch is met early."""
+    h, rate = 0.008, 450e5
+    c = _preview(h)
+    _hold_stage(c, 2, 95e5, 0.0)  # stage 2 seen (a stroke before): its gas pressure is remembered
+    _hold_stage(c, 1, 50e5, 0.0)
+    seen = _ramp(c, 1, 50e5, 0.0, rate, lambda pm: pm > 35e5)
+    inside = 0
+    for pm, s in seen:
+        if pm < 20e5:
+            continue  # the rate filter settling on the ramp
+        margin = 50e5 - pm - 15e5
+        if margin >= rate * h:  # outside the horizon: the measured drop
+            assert s == pytest.approx(_scale(50e5 - pm))
+            continue
+        t = max(margin, 0.0) / rate
+        after = _scale(95e5 - (pm + rate * t))
+        assert s == pytest.approx(t / h * _scale(50e5 - pm) + (1 - t / h) * after, rel=1e-4)
+        inside += 1
+    assert inside >= 3
+    assert seen[-1][1] == pytest.approx(_scale(95e5 - seen[-1][0]), rel=1e-4)  # at the rule: the drop after it
+    assert seen[-1][1] < 0.6 * _scale(50e5 - seen[-1][0])  # the spool is sent closing before the switch
+    assert c.previewed == inside
+
+
+def test_no_preview_without_the_stage_memory_or_the_stage():
+    rate, near = 450e5, lambda pm: pm > 34e5  # ends 1 bar from the rule: inside any horizon
+    c = _preview(0.008)
+    _hold_stage(c, 1, 50e5, 20e5)
+    for pm, s in _ramp(c, 1, 50e5, 20e5, rate, near):
+        assert s == pytest.approx(_scale(50e5 - pm))  # stage 2 never seen
+    d = _preview(0.008)
+    _hold_stage(d, 2, 95e5, 0.0)
+    _hold_stage(d, 1, 50e5, 20e5)
+    for pm, s in _ramp(d, 0, 50e5, 20e5, rate, near):
+        assert s == pytest.approx(_scale(50e5 - pm))  # stage unknown (0)
+    off = _preview(0.0)
+    _hold_stage(off, 2, 95e5, 0.0)
+    _hold_stage(off, 1, 50e5, 20e5)
+    for pm, s in _ramp(off, 1, 50e5, 20e5, rate, near):
+        assert s == pytest.approx(_scale(50e5 - pm))  # preview_s = 0: off
+    assert c.previewed == d.previewed == off.previewed == 0
+
+
+def test_preview_foresees_a_down_switch_on_a_falling_main_pressure():
+    """Stage 4 left at 190 bar; main falling at 300 bar/s: the PLC goes back when 190 − p_m > 45 bar."""
+    h, rate = 0.010, -300e5
+    c = _preview(h)
+    _hold_stage(c, 4, 190e5, 170e5)
+    _hold_stage(c, 5, 245e5, 185e5)
+    seen = _ramp(c, 5, 245e5, 185e5, rate, lambda pm: 45e5 - (190e5 - pm) < 0.0)
+    inside = 0
+    for pm, s in seen:
+        if pm > 160e5:
+            continue  # the rate filter settling on the ramp
+        margin = 45e5 - (190e5 - pm)
+        if margin >= -rate * h:
+            assert s == pytest.approx(_scale(245e5 - pm))
+            continue
+        t = max(margin, 0.0) / -rate
+        after = _scale(190e5 - (pm + rate * t))  # 45 bar: the drop the rule switches at
+        assert s == pytest.approx(t / h * _scale(245e5 - pm) + (1 - t / h) * after, rel=1e-4)
+        assert s > _scale(245e5 - pm)  # the valve opens before the drop falls
+        inside += 1
+    assert inside >= 3
+
+
+def test_reading_age_brings_the_prediction_forward():
+    """The PLC applies its rule to a main pressure newer than the PC's reading: the preview starts earlier."""
+    rate = 450e5
+    scales = {}
+    for age in (0.0, 0.004):
+        cfg = SupplyCompensationConfig(
+            enabled=True, supply_lag_s=0.0, filter_s=0.0, spool_lead_s=0.0, preview_s=0.008, reading_age_s=age
+        )
+        c = SupplyCompensation(cfg, bias_mA=0.5)
+        _hold_stage(c, 2, 95e5, 0.0)
+        _hold_stage(c, 1, 50e5, 10e5)
+        scales[age] = _ramp(c, 1, 50e5, 10e5, rate, lambda pm: pm > 35e5)
+    first = {age: next(pm for pm, s in seen if s < _scale(50e5 - pm) - 1e-9) for age, seen in scales.items()}
+    assert first[0.004] == pytest.approx(first[0.0] - rate * 0.004, abs=rate * DT)
+
+
+def test_a_switch_to_a_known_stage_is_met_at_its_remembered_pressure_at_once():
+    c = _preview(0.008)
+    _hold_stage(c, 3, 125e5, 60e5)
+    _hold_stage(c, 2, 93e5, 60e5)
+    # the PLC reports stage 3 while the inlet is still at stage 2's pressure (it follows with a 10 ms lag)
+    assert c.update(93e5, 78e5, DT, 3) == pytest.approx(_scale(125e5 - 78e5))
 
 
 def test_bad_supply_config_is_refused():
