@@ -278,28 +278,39 @@ def soak_realtime(args, data_dir: Path) -> dict:
     )
     provisional = {"note": ""}
 
-    def classify_so_far() -> dict:
+    def fault_rows() -> list[dict]:
         # the loop stamps faults relative to its start on time.monotonic, the probes' clock
-        faults = [
+        return [
             {"t_s": t, "code": c, "name": FaultCode(c).name, "cause": why} for t, c, why in list(loop.stats.faults)
         ]
-        return classify_faults(faults, [s.shifted(loop._t0) for s in probe.snapshot()], rule)
+
+    def classify_so_far(stalls=None) -> tuple[dict, list]:
+        """The faults so far against the stalls near them (bounded work: this runs every sample)."""
+        faults = fault_rows()
+        if stalls is None:
+            stalls = probe.near([f["t_s"] + loop._t0 for f in faults])
+        near = [s.shifted(loop._t0) for s in stalls]
+        return classify_faults(faults, near, rule, cpus=probe.cpus), near
+
+    cache: dict = {"faults": -1, "v": None, "near": []}
 
     def provisional_note() -> None:
-        v = classify_so_far()
-        if args.live_json:  # the raw material so far, for `soak.py classify` while the soak runs
-            live = {
-                "stalls_raw": [[x.start_s - loop._t0, x.end_s - loop._t0, x.stalled_s, x.cpu]
-                               for x in probe.snapshot()],
-                "classifier_rule": {k: getattr(rule, k) for k in rule.__dataclass_fields__},
-                "fault_classification": v["faults"],
-                "host_stalls": {"cpus": probe.cpus},
-            }
-            tmp = Path(args.live_json + ".tmp")
-            tmp.write_text(json.dumps(live), encoding="utf-8")
-            tmp.replace(args.live_json)
-        st = probe.snapshot()
-        provisional["note"] = (f"stalls {len(st)} (max {max((x.stalled_s for x in st), default=0) * 1e3:.0f} ms)  "
+        if len(loop.stats.faults) != cache["faults"]:  # nothing to reclassify until a new fault
+            cache["faults"] = len(loop.stats.faults)
+            cache["v"], cache["near"] = classify_so_far()
+            if args.live_json:  # the raw material so far, for `soak.py classify` while the soak runs
+                live = {
+                    # only the stalls within 1 s of a fault (all a classification needs); the result has all
+                    "stalls_raw": [[x.start_s, x.end_s, x.stalled_s, x.cpu] for x in cache["near"]],
+                    "classifier_rule": {k: getattr(rule, k) for k in rule.__dataclass_fields__},
+                    "fault_classification": cache["v"]["faults"],
+                    "host_stalls": {"cpus": probe.cpus},
+                }
+                tmp = Path(args.live_json + ".tmp")
+                tmp.write_text(json.dumps(live), encoding="utf-8")
+                tmp.replace(args.live_json)
+        v = cache["v"]
+        provisional["note"] = (f"stalls {probe.count} (max {probe.max_s * 1e3:.0f} ms)  "
                                f"explained {v['faults_explained_by_host_stall']}  unexpected {v['faults_unexpected']}")
 
     lag.on_sample = provisional_note
@@ -368,7 +379,8 @@ def soak_realtime(args, data_dir: Path) -> dict:
     rss["after_stop_kib"] = rss_kib()
     lags = [f.get("max_lag_s") for f in plc.finals if f.get("max_lag_s") is not None]
     t_loop0 = loop._t0
-    verdict = classify_so_far()
+    all_stalls = probe.snapshot()  # after the run's RSS readings: every stall, for the result
+    verdict, _ = classify_so_far(all_stalls)
     extra = {
         "mode": "realtime",
         "seed": args.seed,
@@ -391,7 +403,7 @@ def soak_realtime(args, data_dir: Path) -> dict:
         "classifier_rule": {k: getattr(rule, k) for k in rule.__dataclass_fields__},
         "host_stalls": probe.summary(t_loop0),
         "stalls_raw": [[round(x.start_s - t_loop0, 5), round(x.end_s - t_loop0, 5), round(x.stalled_s, 5), x.cpu]
-                       for x in probe.snapshot()],
+                       for x in all_stalls],
         "recoveries": recoveries,
         "soft_plc": {
             "processes": len(plc.finals),
@@ -524,7 +536,7 @@ def reclassify(path: str) -> dict:
     known = FaultRule.__dataclass_fields__
     rule = FaultRule(**{k: v for k, v in d["classifier_rule"].items() if k in known})
     faults = [{k: f[k] for k in ("t_s", "code", "name", "cause")} for f in d["fault_classification"]]
-    v = classify_faults(faults, stalls, rule)
+    v = classify_faults(faults, stalls, rule, cpus=d["host_stalls"].get("cpus"))
     return {
         "faults_total": v["faults_total"],
         "faults_explained_by_host_stall": v["faults_explained_by_host_stall"],

@@ -183,7 +183,9 @@ def fault_window(code: str, t_fault_s: float, rule: FaultRule) -> tuple[float, f
     return None
 
 
-def classify_faults(faults: Iterable[dict], stalls: Sequence[Stall], rule: FaultRule) -> dict:
+def classify_faults(
+    faults: Iterable[dict], stalls: Sequence[Stall], rule: FaultRule, cpus: Iterable[int] | None = None
+) -> dict:
     """Split a soak's faults into "explained by a host stall" and "unexpected" (rule: :func:`fault_window`).
 
     Parameters
@@ -196,6 +198,10 @@ def classify_faults(faults: Iterable[dict], stalls: Sequence[Stall], rule: Fault
         Every gap the probes recorded, on the same clock as ``t_s``.
     rule : FaultRule
         The settings the soak ran with.
+    cpus : iterable of int, optional
+        The probed CPUs (for the time stopped on every CPU at once); default:
+        those with a stall in ``stalls`` — give them when ``stalls`` holds
+        only the stalls near the faults.
 
     Returns
     -------
@@ -206,7 +212,7 @@ def classify_faults(faults: Iterable[dict], stalls: Sequence[Stall], rule: Fault
         any CPU and on every CPU at once (ms), and the CPUs whose probes
         stopped in it.
     """
-    cpus = sorted({s.cpu for s in stalls if s.cpu is not None})
+    cpus = sorted(cpus) if cpus is not None else sorted({s.cpu for s in stalls if s.cpu is not None})
     out = []
     for f in faults:
         win = fault_window(f["name"], f["t_s"], rule)
@@ -345,13 +351,34 @@ class StallProbe:
         CPUs to probe (default: every CPU this process may run on).
     threshold_s, sleep_s : float
         Record gaps longer than ``sleep_s + threshold_s``.
+    capacity : int
+        Stalls kept (rows of a preallocated array; later ones are counted in
+        :attr:`dropped`).  The soak measures its own process's memory: the
+        probe's bookkeeping must not grow with the stalls it records (one
+        object per stall did: ≈ 1 KiB per stall of RSS high-water with the
+        10 s provisional classification, +4.9 % in a 30-minute soak of 3,752
+        stalls).
+
+    Attributes
+    ----------
+    count : int
+        Stalls recorded (kept or dropped).
+    max_s : float
+        Longest stall recorded (``stalled_s``).
     """
 
     def __init__(self, fifo: int = 0, cpus: Iterable[int] | None = None, threshold_s: float = 0.0005,
-                 sleep_s: float = 0.001) -> None:
+                 sleep_s: float = 0.001, capacity: int = 1 << 18) -> None:
+        import numpy as np
+
         self.fifo, self.threshold_s, self.sleep_s = fifo, threshold_s, sleep_s
         self.cpus = sorted(cpus if cpus is not None else os.sched_getaffinity(0))
-        self.stalls: list[Stall] = []
+        # start, end, stalled, cpu; zeros() maps pages lazily: a row costs 32 B of RSS when written
+        self._rows = np.zeros((capacity, 4))
+        self._n = 0
+        self.count = 0
+        self.dropped = 0
+        self.max_s = 0.0
         self.ready: list[dict] = []
         self.done: list[dict] = []
         self._procs: list[subprocess.Popen] = []
@@ -386,12 +413,36 @@ class StallProbe:
                     self.done.append({"cpu": cpu, **msg})
             elif "stalled_s" in msg:
                 with self._lock:
-                    self.stalls.append(Stall(msg["start_s"], msg["end_s"], msg["stalled_s"], cpu))
+                    self.count += 1
+                    self.max_s = max(self.max_s, msg["stalled_s"])
+                    if self._n < len(self._rows):
+                        self._rows[self._n] = (msg["start_s"], msg["end_s"], msg["stalled_s"], cpu)
+                        self._n += 1
+                    else:
+                        self.dropped += 1
 
     def snapshot(self) -> list[Stall]:
-        """The stalls recorded so far."""
+        """The stalls recorded so far (one object each: for the end of a run, not every few seconds)."""
         with self._lock:
-            return list(self.stalls)
+            rows = self._rows[: self._n].copy()
+        return [Stall(float(a), float(b), float(c), int(k)) for a, b, c, k in rows]
+
+    def near(self, times_s: Iterable[float], margin_s: float = 1.0) -> list[Stall]:
+        """The stalls overlapping ``[t − margin_s, t + margin_s]`` for any ``t`` in ``times_s`` (the probes' clock).
+
+        What a fault's classification needs (its window is at most a few
+        hundred ms), at a cost that does not grow with the run.
+        """
+        import numpy as np
+
+        times = list(times_s)
+        with self._lock:
+            rows = self._rows[: self._n]
+            keep = np.zeros(len(rows), dtype=bool)
+            for t in times:
+                keep |= (rows[:, 1] >= t - margin_s) & (rows[:, 0] <= t + margin_s)
+            rows = rows[keep].copy()
+        return [Stall(float(a), float(b), float(c), int(k)) for a, b, c, k in rows]
 
     def stop(self) -> None:
         """End the probes (EOF on their stdin) and read the steal counters."""
@@ -420,6 +471,7 @@ class StallProbe:
             "threshold_ms": self.threshold_s * 1e3,
             "sleep_ms": self.sleep_s * 1e3,
             "wakes": sum(d.get("wakes", 0) for d in self.done),
+            "dropped": self.dropped,
             **summarize_stalls(self.snapshot(), len(self.cpus)),
             "steal_s": steal_seconds(self.steal_start, self.steal_end) if self.steal_end else None,
             "longest": [asdict(s.shifted(t0)) for s in sorted(self.snapshot(), key=lambda s: -s.stalled_s)[:10]],

@@ -242,3 +242,30 @@ def test_soak_classify_reads_a_saved_result_back(tmp_path):
     assert out["faults_unexpected"] == 1 and out["host_stalls"]["count"] == 2
     with pytest.raises(SystemExit):
         soak.main(["classify", str(tmp_path / "missing.json")])
+
+
+def test_all_cpus_time_counts_the_probed_cpus_not_only_those_in_the_given_stalls():
+    """A soak classifies against the stalls near its faults only: the CPUs probed must be given."""
+    only_cpu0 = [gap(0.970, 0.025, cpu=0)]
+    derived = classify_faults([fault(1.0)], only_cpu0, RULE)["faults"][0]
+    given = classify_faults([fault(1.0)], only_cpu0, RULE, cpus=[0, 1])["faults"][0]
+    assert derived["stopped_all_cpus_ms"] == pytest.approx(25.0, abs=0.01)  # CPU 1 unseen: "every CPU" = CPU 0
+    assert given["stopped_all_cpus_ms"] == 0.0  # CPU 1 was probed and did not stop
+    assert given["explained"] and derived["explained"]  # the rule itself counts any CPU
+
+
+class _FakeProbeProcess:
+    def __init__(self, lines: list[str]) -> None:
+        self.stdout = iter(lines)
+
+
+def test_the_probe_keeps_stalls_in_a_fixed_array_and_finds_those_near_a_time():
+    probe = stall_probe.StallProbe(cpus=[0], capacity=3)
+    lines = [json.dumps({"start_s": t, "end_s": t + 0.002, "stalled_s": 0.001}) for t in (1.0, 5.0, 9.0, 13.0)]
+    probe._read(_FakeProbeProcess([*lines, json.dumps({"event": "done", "wakes": 7})]), cpu=0)
+    assert (probe.count, probe.dropped, probe.max_s) == (4, 1, 0.001)
+    assert [s.start_s for s in probe.snapshot()] == [1.0, 5.0, 9.0]  # the fourth did not fit
+    assert [s.start_s for s in probe.near([5.5], margin_s=1.0)] == [5.0]
+    assert [s.start_s for s in probe.near([1.0, 9.0], margin_s=0.1)] == [1.0, 9.0]
+    assert probe.near([], margin_s=1.0) == [] and probe.done == [{"cpu": 0, "event": "done", "wakes": 7}]
+    assert all(s.cpu == 0 for s in probe.snapshot())
