@@ -216,6 +216,7 @@ class SupplyCompensation:
         "_min",
         "_min_drop",
         "_nom",
+        "_overdue",
         "_pm",
         "_pm_rate",
         "_pm_raw",
@@ -256,6 +257,7 @@ class SupplyCompensation:
         self._gas = [math.nan] * 6
         self._stage = 0
         self._since = 0.0
+        self._overdue = 0.0
         self.previewed = 0
         self._ll_in = self._ll_out = math.nan
         self.reset(config.nominal_drop_Pa, 0.0)
@@ -266,6 +268,9 @@ class SupplyCompensation:
         self._pm = main_Pa
         self._pm_rate = self._ps_rate = 0.0
         self._pm_raw = main_Pa
+        # between strokes the PLC may have changed stage and back: every BL waits for a settled inlet again
+        self._stage = 0
+        self._overdue = 0.0
         self.drop_Pa = supply_Pa - main_Pa
         self.scale = self._scale(self.drop_Pa)
         self._ll_in = self._ll_out = math.nan
@@ -308,6 +313,7 @@ class SupplyCompensation:
         if k != self._stage:
             self._stage = k
             self._since = 0.0
+            self._overdue = 0.0
         else:
             self._since += dt
         pm = self._pm
@@ -318,6 +324,10 @@ class SupplyCompensation:
         gas[k] = ps  # settled: the inlet is at the stage's gas pressure
         rate = self._pm_rate
         h = self._horizon
+        if self._overdue > h:
+            # a switch foreseen a horizon ago has not come (the PLC's rule is not the configured one, or a
+            # reading is off): drop the prediction until the stage changes, rather than hold the valve for it
+            return d
         # the PLC judges its rule on pressures a little newer than this reading
         now = pm_raw + rate * self._age
         if k < 5 and gas[k + 1] == gas[k + 1]:
@@ -326,6 +336,7 @@ class SupplyCompensation:
             margin = ps - now - self._up
             if closing > 0.0 and margin < closing * h:
                 t = max(margin, 0.0) / closing
+                self._overdue = self._overdue + dt if margin <= 0.0 else 0.0
                 self.previewed += 1
                 return self._blend(d, gas[k + 1] - (pm + rate * t), t / h)
         if k > 1 and gas[k - 1] == gas[k - 1] and rate < 0.0:
@@ -333,6 +344,7 @@ class SupplyCompensation:
             margin = self._dn - (gas[k - 1] - now)
             if margin < -rate * h:
                 t = max(margin, 0.0) / -rate
+                self._overdue = self._overdue + dt if margin <= 0.0 else 0.0
                 self.previewed += 1
                 return self._blend(d, gas[k - 1] - (pm + rate * t), t / h)
         return d

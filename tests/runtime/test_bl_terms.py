@@ -166,6 +166,32 @@ def test_preview_foresees_a_down_switch_on_a_falling_main_pressure():
     assert inside >= 3
 
 
+def test_a_foreseen_switch_that_does_not_come_is_dropped_after_a_horizon():
+    """The PLC's rule is not the configured one: past the predicted time the valve goes back to the measured drop."""
+    h, rate = 0.008, 450e5
+    c = _preview(h)
+    _hold_stage(c, 2, 95e5, 0.0)
+    _hold_stage(c, 1, 50e5, 0.0)
+    seen = _ramp(c, 1, 50e5, 0.0, rate, lambda pm: pm > 42e5)  # 7 bar past the rule (scale still < max)
+    past = [(pm, sc) for pm, sc in seen if 50e5 - pm - 15e5 <= -rate * (h + 2 * DT)]
+    assert past and all(sc == pytest.approx(_scale(50e5 - pm)) for pm, sc in past)
+    # ... and a new stage (the switch, late) starts the preview afresh
+    c.update(93e5, 36e5, DT, 2)
+    assert c.update(93e5, 36e5, DT, 2) == pytest.approx(_scale(95e5 - 36e5))  # stage 2's remembered pressure
+
+
+def test_every_bl_entry_waits_for_a_settled_inlet_again():
+    c = _preview(0.008)
+    _hold_stage(c, 2, 95e5, 0.0)
+    _hold_stage(c, 1, 50e5, 0.0)
+    c.reset(80e5, 0.0)  # the next BL: the inlet reads 80 bar in stage 1, not yet settled there
+    for _ in range(3):
+        c.update(80e5, 0.0, DT, 1)
+    assert c._gas[1] == 50e5  # not overwritten before the settle time
+    _hold_stage(c, 1, 80e5, 0.0)
+    assert c._gas[1] == 80e5
+
+
 def test_reading_age_brings_the_prediction_forward():
     """The PLC applies its rule to a main pressure newer than the PC's reading: the preview starts earlier."""
     rate = 450e5
