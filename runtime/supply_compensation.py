@@ -43,8 +43,12 @@ the valve will see after the switch, ``p_new − (p_m + ṗ_m·T)``, in proporti
 new stage's gas pressure as last seen on this press: every stage's settled
 inlet pressure is remembered while it is selected (stages do not change while
 disconnected, apart from the charging pumps' few bar); a stage not yet seen
-gets no preview.  The memory outlives strokes and :meth:`reset` — it is what
-the press told — but not a new controller (a reload relearns it in a stroke).
+gets no preview, and a switch foreseen but not come a horizon after its time
+is dropped until the stage changes (a PLC whose rule differs from the
+configured one costs a horizon, not a stroke); every BL entry waits for a
+settled inlet again.  The memory outlives strokes and :meth:`reset` — it is
+what the press told — but not a new controller (a reload relearns it in a
+stroke).
 Pure Python floats, no allocation per cycle.
 """
 
@@ -129,8 +133,9 @@ class SupplyCompensationConfig(BaseModel):
         le=0.05,
         allow_inf_nan=False,
         description="switch preview horizon [s]: when the source's next stage switch is predicted within this "
-        "time (from the switching rule below and the measured pressures), the valve is set for the drop after "
-        "the switch (0 = off: react once the switch is seen; 10 ms ≈ the spool's 9 ms lag and a cycle)",
+        "time (from the switching rule below and the measured pressures), the valve is moved towards the drop "
+        "after the switch over it (0 = off: react once the switch is seen; 10 ms ≈ the spool's 9 ms lag and a "
+        "cycle)",
     )
     switch_up_Pa: float = Field(
         15e5,
