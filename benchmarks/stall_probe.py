@@ -431,7 +431,8 @@ class StallProbe:
         """The stalls overlapping ``[t − margin_s, t + margin_s]`` for any ``t`` in ``times_s`` (the probes' clock).
 
         What a fault's classification needs (its window is at most a few
-        hundred ms), at a cost that does not grow with the run.
+        hundred ms): one pass over the array, no object per recorded stall,
+        so the soak's memory does not grow with the run.
         """
         import numpy as np
 
