@@ -285,7 +285,7 @@ class ControlLoop:
         if stage in MOTION_STAGES and not fault:
             name = _STAGE_NAME[stage]
             # FA's ramp may wait for lift-off (RampClock); other stages run on their time in stage
-            t_ramp = self.ramp.ramp_time(stage, res.time_in_stage_s, speed)
+            t_ramp = self.ramp.ramp_time(stage, res.time_in_stage_s, speed, state.position_m)
             target = self.profile.target(stage, state.position_m, t_ramp)
             try:
                 out = self.controller.update(name, target, speed, dt, state.position_m)

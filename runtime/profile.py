@@ -102,6 +102,13 @@ class ProfileConfig(BaseModel):
         le=0.05,
         description="FA lift-off: estimated upward speed at or above this (≈ 5σ of the estimate's noise at rest)",
     )
+    liftoff_travel_m: float = Field(
+        2e-5,
+        ge=0,
+        le=0.005,
+        description="FA lift-off: and the slide at least this far above where FA began [m] (20 µm ≈ 10σ of the "
+        "BTL7's noise: a speed estimate still settling from the landing before is not a lift-off); 0 = speed only",
+    )
     liftoff_timeout_s: float = Field(
         0.5, gt=0, le=5, description="FA's ramp starts after this time in FA even without a lift-off seen"
     )
@@ -339,7 +346,11 @@ class RampClock:
     :meth:`SpeedProfile.target` is a pure function of the time in stage.  With
     ``fa_start = "liftoff"`` FA's ramp does not start at FA entry but when the
     slide has left the BDC stop — when the estimated speed first reaches
-    ``liftoff_speed_m_s`` upwards, or after ``liftoff_timeout_s`` at the latest.
+    ``liftoff_speed_m_s`` upwards with the slide ``liftoff_travel_m`` above
+    where FA began, or after ``liftoff_timeout_s`` at the latest.  Speed
+    alone is not enough: a stroke started right after a landing begins with
+    the estimate still settling (3.6 mm/s measured in real time), and a ramp
+    started on it runs ≈ 40 mm/s ahead of a slide that has not moved.
     Until then the FA target is 0 and the phased controller pre-loads the fast
     cylinders (:class:`runtime.pressure_terms.PreloadConfig`); the time that
     takes (≈ 0.1 s from 0 bar) is not charged to the ramp, so the target does
@@ -349,7 +360,7 @@ class RampClock:
     Parameters
     ----------
     config : ProfileConfig
-        ``fa_start``, ``liftoff_speed_m_s``, ``liftoff_timeout_s``.
+        ``fa_start``, ``liftoff_speed_m_s``, ``liftoff_travel_m``, ``liftoff_timeout_s``.
 
     Attributes
     ----------
@@ -357,18 +368,20 @@ class RampClock:
         How long the current stage's ramp was held back (0 outside FA).
     """
 
-    __slots__ = ("_on_liftoff", "_stage", "_t_prev", "_timeout", "_v_lift", "held_s", "lifted")
+    __slots__ = ("_on_liftoff", "_stage", "_t_prev", "_timeout", "_travel", "_v_lift", "_x0", "held_s", "lifted")
 
     def __init__(self, config: ProfileConfig) -> None:
         self._on_liftoff = config.fa_start == "liftoff"
         self._v_lift = config.liftoff_speed_m_s
+        self._travel = config.liftoff_travel_m
         self._timeout = config.liftoff_timeout_s
+        self._x0 = math.nan
         self._stage: Stage | None = None
         self._t_prev = 0.0
         self.held_s = 0.0
         self.lifted = True
 
-    def ramp_time(self, stage: Stage, time_in_stage_s: float, speed_m_s: float) -> float:
+    def ramp_time(self, stage: Stage, time_in_stage_s: float, speed_m_s: float, position_m: float = math.nan) -> float:
         """Ramp time for this cycle [s] (call once per cycle, in motion stages).
 
         Parameters
@@ -380,14 +393,20 @@ class RampClock:
             means the stage was entered again).
         speed_m_s : float
             Estimated slide speed (+ up).
+        position_m : float, optional
+            Measured slide position; NaN (or not given): lift-off on the speed
+            alone.
         """
         if stage is not self._stage or time_in_stage_s < self._t_prev:
             self._stage = stage
             self.held_s = 0.0
             self.lifted = not (self._on_liftoff and stage is Stage.FA)
+            self._x0 = position_m
         self._t_prev = time_in_stage_s
         if not self.lifted:
-            if speed_m_s >= self._v_lift or time_in_stage_s >= self._timeout:
+            # NaN start or position: the travel test is not made (x ≥ NaN and NaN ≥ x are both False)
+            moved = not (position_m - self._x0 < self._travel)
+            if (speed_m_s >= self._v_lift and moved) or time_in_stage_s >= self._timeout:
                 self.lifted = True
             else:
                 self.held_s = time_in_stage_s

@@ -207,7 +207,7 @@ class RuntimeChain:
         dt = self.period
         if stage in MOTION_STAGES and not self.fault:
             pos = self.state.position_m
-            t_ramp = self.ramp.ramp_time(stage, self.time_in_stage_s, self.speed_m_s)
+            t_ramp = self.ramp.ramp_time(stage, self.time_in_stage_s, self.speed_m_s, pos)
             target = self.profile.target(stage, pos, t_ramp)
             try:
                 out = self.controller.update(STAGE_NAMES[stage], target, self.speed_m_s, dt)

@@ -84,6 +84,26 @@ def test_ramp_clock_holds_fa_until_lift_off():
     assert clock.ramp_time(Stage.DT, 0.004, 0.02) == 0.004 and clock.held_s == 0.0
 
 
+def test_lift_off_needs_the_slide_to_have_moved_not_only_a_speed_estimate():
+    """A stroke started right after a landing: the estimate still reads 3.6 mm/s while the slide sits on BDC."""
+    cfg = ProfileConfig()  # 3 mm/s and 20 µm
+    clock = RampClock(cfg)
+    dt, x0 = 0.002, 1e-6
+    held = [clock.ramp_time(Stage.FA, k * dt, 0.0036, x0 + 2e-6 * (k % 2)) for k in range(10)]  # noise, no travel
+    assert held == [0.0] * 10 and not clock.lifted
+    assert clock.ramp_time(Stage.FA, 10 * dt, 0.0036, x0 + 1.9e-5) == 0.0  # 19 µm: not yet
+    assert clock.ramp_time(Stage.FA, 11 * dt, 0.0036, x0 + 2.1e-5) == pytest.approx(dt)  # lifted: runs from the hold
+    assert clock.lifted
+    # travel without speed is not a lift-off either (the BTL7's slow non-linearity, a drifting reading)
+    other = RampClock(cfg)
+    assert other.ramp_time(Stage.FA, 0.0, 0.0, 0.0) == 0.0
+    assert other.ramp_time(Stage.FA, dt, 0.001, 5e-5) == 0.0 and not other.lifted
+    # liftoff_travel_m = 0: the speed alone, as without a position
+    bare = RampClock(ProfileConfig(liftoff_travel_m=0.0))
+    bare.ramp_time(Stage.FA, 0.0, 0.0, x0)
+    assert bare.ramp_time(Stage.FA, dt, 0.0036, x0) == pytest.approx(dt) and bare.lifted
+
+
 def test_ramp_clock_times_out_and_restarts_on_a_new_fa():
     cfg = ProfileConfig(liftoff_timeout_s=0.1)
     clock = RampClock(cfg)
