@@ -249,20 +249,25 @@ class ControlLoop:
                 self._on_link_lost(t_start, exc)
             except ValueError:
                 fault = FaultCode.LINK_PROTOCOL
-            io_s += clock.now() - t_io
+            t_read = clock.now()
+            io_s += t_read - t_io
 
         # 2. estimate (only on a fresh sample, over the time since the last one it took)
         speed = self.estimator.speed_m_s
+        dt_sample = 0.0
         if link_ok and math.isfinite(state.position_m):
-            dt_sample = self._sample_interval(t_start, state.plc_heartbeat)
+            # the PC's time of a sample is when its answer arrived: an answer held up 15 ms holds a sample
+            # 15 ms newer than the cycle start, and the PLC's heartbeat says so too
+            dt_sample = self._sample_interval(t_read, state.plc_heartbeat)
             if dt_sample > 0.0:
                 speed = self.estimator.update(state.position_m, dt_sample)
-                self._last_sample_t = t_start
+                self._last_sample_t = t_read
                 self._last_sample_hb = state.plc_heartbeat
 
-        # 3. supervise
+        # 3. supervise: a position step is judged over the time between its two samples, not between two
+        # cycle starts — an answer that comes 15 ms late carries 15 ms more travel and is not a spike
         if link_ok and not fault:
-            fault = self.supervisor.check_data(state, speed, self._target, dt)
+            fault = self.supervisor.check_data(state, speed, self._target, dt_sample if dt_sample > 0.0 else dt)
 
         # 4. stage machine (switching at the cycle boundary)
         inp.t_s = t_start - self._t0
@@ -326,7 +331,7 @@ class ControlLoop:
         if self.observer is not None:
             self.observer(self)
 
-    def _sample_interval(self, t_start: float, heartbeat: int) -> float:
+    def _sample_interval(self, t_read: float, heartbeat: int) -> float:
         """Time between this position sample and the last one the estimator took.
 
         On the PLC's clock when configured (heartbeat steps × its period), so
@@ -334,7 +339,7 @@ class ControlLoop:
         PLC has not sampled since (same heartbeat).  Falls back to the PC's
         clock when the heartbeat step is implausible (first sample, restart).
         """
-        dt_pc = t_start - self._last_sample_t
+        dt_pc = t_read - self._last_sample_t
         p = self.cfg.plc
         if p.sample_clock != "plc_heartbeat" or self._last_sample_hb is None:
             return dt_pc

@@ -82,7 +82,8 @@ class Supervisor:
         target_m_s : float
             The speed being commanded (for the stuck-sensor check).
         dt : float
-            Measured time since the previous sample.
+            Time since the previous sample (on the PLC's clock when the loop
+            has it): the position step is judged over it.
         """
         c = self.cfg
         if self._last_hb is not None and s.plc_heartbeat == self._last_hb:

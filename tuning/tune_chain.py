@@ -158,6 +158,7 @@ class RuntimeChain:
         st.fast_pressure_Pa = fast_pressure_Pa
         st.supply_pressure_Pa = supply_pressure_Pa
         dt = self.period
+        dt_sample = 0.0
         speed = self.estimator.speed_m_s
         if not self._started:
             # The loop resets the estimator on the first exchange after connecting, at the time
@@ -170,7 +171,7 @@ class RuntimeChain:
             if dt_sample > 0.0:
                 speed = self.estimator.update(position_m, dt_sample)
                 self._last_sample_t, self._last_sample_hb = t_s, heartbeat
-        fault = self.supervisor.check_data(st, speed, self._last_target, dt)
+        fault = self.supervisor.check_data(st, speed, self._last_target, dt_sample if dt_sample > 0.0 else dt)
         inp = self.inputs
         inp.t_s = t_s
         inp.position_m = position_m if math.isfinite(position_m) else 0.0

@@ -272,3 +272,42 @@ def test_a_write_that_times_out_is_published_as_link_timeout_not_link_down(tmp_p
     h.ticks(3)
     assert h.stage == Stage.FAULT and h.loop.machine.fault_code == FaultCode.LINK_TIMEOUT
     assert h.loop.stats.faults[-1][1] == int(FaultCode.LINK_TIMEOUT)
+
+
+def test_a_slow_but_fresh_answer_is_not_a_position_spike(tmp_path):
+    """The PLC answers one read 15 ms late with a fresh sample (FR, ≈ 150 mm/s): 2.5 mm more travel, no fault.
+
+    The position-step check judges the step over the time between the two
+    samples (the PLC's heartbeat), not the 2 ms between the two cycle starts.
+    """
+    h = Harness(tmp_path)
+    assert h.until(lambda: h.stage == Stage.FR and h.loop.estimator.speed_m_s < -0.12, max_s=10.0)
+    link, sim = h.loop.link, h.sim
+    real_read = link.read_block
+    calls = {"n": 0}
+
+    def one_late_answer():
+        calls["n"] += 1
+        if calls["n"] == 1:
+            sim.advance(0.015)  # the answer is held up; the PLC keeps scanning, so the data are fresh
+        return real_read()
+
+    link.read_block = one_late_answer
+    x0 = h.loop.inputs.position_m
+    h.ticks(3)
+    assert calls["n"] >= 1
+    assert h.loop.inputs.position_m < x0 - 0.0025  # the late sample did carry the extra travel
+    assert h.stage == Stage.FR, (h.stage, h.loop.machine.fault_code)
+    assert all(code != int(FaultCode.SPEED_IMPLAUSIBLE) for _, code, _ in h.loop.stats.faults)
+    # a real spike of the same size within one sample interval is still caught
+    from runtime.supervision import Supervisor
+
+    sup = Supervisor(h.cfg.supervision)
+    st = h.loop.hw.state
+    sup.check_data(st, -0.15, -0.15, 0.002)
+    x = st.position_m
+    st.position_m = x - 0.003
+    try:
+        assert sup.check_data(st, -0.15, -0.15, 0.002) == FaultCode.SPEED_IMPLAUSIBLE
+    finally:
+        st.position_m = x
