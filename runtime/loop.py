@@ -43,6 +43,7 @@ from runtime.learning import build_learning
 from runtime.link import Link, LinkError, LinkProtocolError, LinkTimeoutError
 from runtime.phased import PhasedController
 from runtime.profile import RampClock, SpeedProfile
+from runtime.sample_clock import heartbeat_steps, plc_sample_interval
 from runtime.stages import MOTION_STAGES, Stage, StageInputs, StageMachine, k_s
 from runtime.supervision import Supervisor
 from runtime.telemetry import Ring, StrokeWriter
@@ -127,6 +128,8 @@ class ControlLoop:
         self.profile = SpeedProfile(config.profile)
         self.ramp = RampClock(config.profile)
         self.supervisor = Supervisor(config.supervision)
+        # a sample may lag its request by as much as supervision lets the heartbeat stand still
+        self._sample_lag_s = (config.supervision.stale_cycles - 1) * self.period
         bl = self._bl_override
         if bl is None and config.bl_controller == "fuzzy":
             from runtime.fuzzy_pid import FuzzyPid
@@ -159,7 +162,7 @@ class ControlLoop:
             gc.freeze()
         gc.disable()
         t0 = self.clock.now()
-        self._last_sample_t = t0 - self.period
+        self._last_sample_req_t = self._last_sample_t = t0 - self.period
         self._connect(first=True)
         t0 = self.clock.now()
         self._t0 = t0
@@ -258,10 +261,10 @@ class ControlLoop:
         if link_ok and math.isfinite(state.position_m):
             # the PC's time of a sample is when its answer arrived: an answer held up 15 ms holds a sample
             # 15 ms newer than the cycle start, and the PLC's heartbeat says so too
-            dt_sample = self._sample_interval(t_read, state.plc_heartbeat)
+            dt_sample = self._sample_interval(t_io, t_read, state.plc_heartbeat)
             if dt_sample > 0.0:
                 speed = self.estimator.update(state.position_m, dt_sample)
-                self._last_sample_t = t_read
+                self._last_sample_req_t, self._last_sample_t = t_io, t_read
                 self._last_sample_hb = state.plc_heartbeat
 
         # 3. supervise: a position step is judged over the time between its two samples, not between two
@@ -331,29 +334,32 @@ class ControlLoop:
         if self.observer is not None:
             self.observer(self)
 
-    def _sample_interval(self, t_read: float, heartbeat: int) -> float:
+    def _sample_interval(self, t_request: float, t_read: float, heartbeat: int) -> float:
         """Time between this position sample and the last one the estimator took.
 
         On the PLC's clock when configured (heartbeat steps × its period), so
         that network and PC jitter do not turn into speed noise; 0 when the
         PLC has not sampled since (same heartbeat).  Falls back to the PC's
-        clock when the heartbeat step is implausible (first sample, restart).
+        clock (answer to answer) when the PC's clock refutes the heartbeat
+        (:mod:`runtime.sample_clock`: first sample, a re-initialised heartbeat).
         """
         dt_pc = t_read - self._last_sample_t
         p = self.cfg.plc
         if p.sample_clock != "plc_heartbeat" or self._last_sample_hb is None:
             return dt_pc
-        steps = ((heartbeat - self._last_sample_hb + 0x80000000) & 0xFFFFFFFF) - 0x80000000
-        if steps == 0:
-            return 0.0
-        dt_hb = steps * p.heartbeat_period_s
-        if steps < 0 or not (0.25 * dt_pc <= dt_hb <= 4.0 * dt_pc + 4.0 * self.period):
-            return dt_pc
-        return dt_hb
+        dt = plc_sample_interval(
+            heartbeat_steps(heartbeat, self._last_sample_hb),
+            p.heartbeat_period_s,
+            min_s=t_request - self._last_sample_t,
+            max_s=t_read - self._last_sample_req_t,
+            lag_s=self._sample_lag_s,
+        )
+        return dt_pc if math.isnan(dt) else dt
 
     # ------------------------------------------------------------------
     _target = 0.0
     _last_sample_hb: int | None = None
+    _last_sample_req_t = 0.0
     _stroke_done: tuple[int, int] | None = None
     _connect_thread: threading.Thread | None = None
     _connect_error: BaseException | None = None
@@ -443,10 +449,11 @@ class ControlLoop:
         try:
             self.cmd.make_safe(self.machine.fault_code)
             self.hw.write(self.cmd)
+            t_request = self.clock.now()
             state = self.hw.read()
             if math.isfinite(state.position_m):
                 self.estimator.reset(state.position_m)
-                self._last_sample_t = self.clock.now()
+                self._last_sample_req_t, self._last_sample_t = t_request, self.clock.now()
                 self._last_sample_hb = state.plc_heartbeat
         except LinkError as exc:
             self.link.close()

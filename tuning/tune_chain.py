@@ -26,6 +26,7 @@ from runtime.hardware import PressState
 from runtime.phased import PhasedController
 from runtime.pid import Pid, PidGains
 from runtime.profile import RampClock, SpeedProfile
+from runtime.sample_clock import heartbeat_steps, plc_sample_interval
 from runtime.stages import MOTION_STAGES, Stage, StageInputs, StageMachine, k_s
 from runtime.supervision import Supervisor
 from tuning.tune_plc import ks_code
@@ -96,6 +97,7 @@ class RuntimeChain:
         self.period = 1.0 / config.loop.rate_hz
         self._sample_clock = config.plc.sample_clock
         self._hb_period = config.plc.heartbeat_period_s
+        self._sample_lag_s = (config.supervision.stale_cycles - 1) * self.period
         self._last_sample_t = 0.0
         self._last_sample_hb = 0
         self.estimator = VelocityEstimator(config.estimator)
@@ -189,18 +191,15 @@ class RuntimeChain:
         return res.stage
 
     def _sample_interval(self, t_s: float, heartbeat: int) -> float:
-        # As ControlLoop._sample_interval: heartbeat steps × the PLC's period when configured
-        # (0 = no new sample), the PC cycle clock when the step is implausible.
+        # As ControlLoop._sample_interval; in lockstep a read takes no time, so request = answer = t_s.
         dt_pc = t_s - self._last_sample_t
         if self._sample_clock != "plc_heartbeat":
             return dt_pc
-        steps = ((heartbeat - self._last_sample_hb + 0x80000000) & 0xFFFFFFFF) - 0x80000000
-        if steps == 0:
-            return 0.0
-        dt_hb = steps * self._hb_period
-        if steps < 0 or not (0.25 * dt_pc <= dt_hb <= 4.0 * dt_pc + 4.0 * self.period):
-            return dt_pc
-        return dt_hb
+        dt = plc_sample_interval(
+            heartbeat_steps(heartbeat, self._last_sample_hb), self._hb_period,
+            min_s=dt_pc, max_s=dt_pc, lag_s=self._sample_lag_s,
+        )
+        return dt_pc if math.isnan(dt) else dt
 
     def act(self) -> None:
         """Step 5: the phased controller toward the profile's target, or the safe output."""

@@ -311,3 +311,34 @@ def test_a_slow_but_fresh_answer_is_not_a_position_spike(tmp_path):
         assert sup.check_data(st, -0.15, -0.15, 0.002) == FaultCode.SPEED_IMPLAUSIBLE
     finally:
         st.position_m = x
+
+
+def test_a_stale_answer_then_a_fresh_one_is_not_a_position_spike(tmp_path):
+    """One read is held up 15 ms and answers with the sample of its request; the next, at once, is 15 ms newer.
+
+    Finding 13 of docs/reliability.md: the two samples are 15 PLC scans apart
+    although their answers arrived within a cycle.  The heartbeat says how far
+    apart they are, and the PC's clock agrees once it is taken from the first
+    one's request to the second one's answer: no fault, and the speed estimate
+    stays near the slide's speed.
+    """
+    h = Harness(tmp_path)
+    assert h.until(lambda: h.stage == Stage.FR and h.loop.estimator.speed_m_s < -0.12, max_s=10.0)
+    link, sim = h.loop.link, h.sim
+    real_read = link.read_block
+    calls = {"n": 0}
+
+    def stale_then_fresh():
+        calls["n"] += 1
+        data = bytes(real_read())
+        if calls["n"] == 1:
+            sim.advance(0.015)  # the answer (with the data of its request) is held up while the PLC scans on
+        return data
+
+    link.read_block = stale_then_fresh
+    h.ticks(3)
+    assert calls["n"] >= 2
+    assert h.stage == Stage.FR, (h.stage, h.loop.machine.fault_code)
+    assert h.loop.stats.faults == []
+    v_true = float(sim.plant.v[0])
+    assert abs(h.loop.estimator.speed_m_s - v_true) < 0.2 * abs(v_true), (h.loop.estimator.speed_m_s, v_true)

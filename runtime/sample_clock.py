@@ -1,0 +1,75 @@
+"""The time between two position samples, on the PLC's clock, checked against the PC's.
+
+The PLC samples the slide position and counts ``plc_heartbeat`` in one cyclic
+interrupt, so ``heartbeat steps × heartbeat_period_s`` is the time between two
+samples exactly — whatever the network and the PC did meanwhile.  The PC's
+clock can only bound it: a sample answering a request was the newest one when
+the PLC served the request, so it was taken between one PLC period before the
+request and the answer's arrival.  Two samples ``a`` then ``b`` are therefore
+between ``request_b - answer_a - period`` and ``answer_b - request_a + period``
+apart.  Finding 13 (docs/reliability.md) is why the bound runs from request to
+answer: an answer held up 16 ms with the sample of its request, then one 1.1 ms
+later with a fresh sample, are 16 scans apart — the arrival-to-arrival interval
+says 1.1 ms and is wrong.
+
+A heartbeat interval outside those bounds (by more than ``lag_s``) is not the
+PLC's clock: the heartbeat was re-initialised (a CPU restart that kept the
+connection) or the configured period is wrong.  The caller then falls back to
+the PC's own interval.
+"""
+
+from __future__ import annotations
+
+import math
+
+_HALF = 0x80000000
+_MASK = 0xFFFFFFFF
+
+
+def heartbeat_steps(heartbeat: int, last_heartbeat: int) -> int:
+    """Signed difference of two DINT heartbeat counts, across the 32-bit wrap."""
+    return ((heartbeat - last_heartbeat + _HALF) & _MASK) - _HALF
+
+
+def plc_sample_interval(
+    steps: int,
+    heartbeat_period_s: float,
+    min_s: float,
+    max_s: float,
+    lag_s: float,
+) -> float:
+    """Time between two samples by the PLC's heartbeat, or NaN when the PC's clock refutes it.
+
+    Parameters
+    ----------
+    steps : int
+        Heartbeat steps from the earlier sample to this one
+        (:func:`heartbeat_steps`).
+    heartbeat_period_s : float
+        Period of the PLC's cyclic interrupt that counts the heartbeat.
+    min_s, max_s : float
+        The PC clock's bounds on the interval: this sample's request time
+        minus the earlier sample's answer time, and this sample's answer time
+        minus the earlier sample's request time.
+    lag_s : float
+        How much older than its request a sample may be and still pass
+        supervision (the stale-data check lets a heartbeat stand still for
+        ``stale_cycles - 1`` cycles): the bounds are widened by it, so a PLC
+        whose scans fell behind and caught up is not refuted.
+
+    Returns
+    -------
+    float
+        ``0.0`` when the PLC has not sampled since (same heartbeat); the
+        heartbeat interval when it lies within the bounds; NaN otherwise
+        (heartbeat went back, or jumped further than the PC's clock allows).
+    """
+    if steps == 0:
+        return 0.0
+    if steps < 0:
+        return math.nan
+    dt_hb = steps * heartbeat_period_s
+    slack = heartbeat_period_s + lag_s
+    if min_s - slack <= dt_hb <= max_s + slack:
+        return dt_hb
+    return math.nan
