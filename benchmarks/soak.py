@@ -50,7 +50,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from stall_probe import FaultRule, StallProbe, classify_faults
+from stall_probe import FaultRule, StallProbe, classify_faults, late_run_s
 
 from runtime import logs
 from runtime.config import PressConfig, load_config
@@ -223,7 +223,15 @@ class _SoftPlc:
     def _start(self, port: int):
         from hil_sim.realtime import SoftPlcProcess
 
-        proc = SoftPlcProcess.start("--seed", str(self.args.seed), "--log-level", "warning", port=port)
+        # A child inherits the affinity of the thread that forks it: fork from the soft-PLC's CPUs, then back
+        # (the respawn runs in a helper thread, the mask is per thread).
+        mine = os.sched_getaffinity(0)
+        if self.args.plc_cpus:
+            os.sched_setaffinity(0, self.args.plc_cpus)
+        try:
+            proc = SoftPlcProcess.start("--seed", str(self.args.seed), "--log-level", "warning", port=port)
+        finally:
+            os.sched_setaffinity(0, mine)
         if self.args.fifo:
             _fifo_threads(proc.proc.pid, max(1, self.args.fifo - 10))
         return proc
@@ -252,6 +260,13 @@ def soak_realtime(args, data_dir: Path) -> dict:
     from runtime.clock import MonotonicClock
     from runtime.s7link import S7Link
 
+    all_cpus = sorted(os.sched_getaffinity(0))  # probed, wherever the loop and the soft-PLC are pinned
+    if args.loop_cpu is not None:
+        # The whole soak process, before it starts a thread, so that every thread of it (trace writer, probe
+        # readers, sampler) runs on the loop's CPU, as the systemd unit's CPUAffinity= does: a thread holding
+        # the GIL is then never preempted by the soft-PLC (FIFO, catching up after a host stall) while the
+        # loop waits for it (finding 14, docs/reliability.md).
+        os.sched_setaffinity(0, {args.loop_cpu})
     plc = _SoftPlc(args)
     cfg = _config(args, data_dir)
     d = cfg.model_dump()
@@ -267,7 +282,7 @@ def soak_realtime(args, data_dir: Path) -> dict:
     recoveries = {"resets": 0, "plc_respawns": 0}
     bdc_start = cfg.stages.bdc_m + cfg.stages.bdc_hysteresis_m
     probe_fifo = args.probe_fifo if args.probe_fifo is not None else min(99, (args.fifo or 50) + 10)
-    probe = StallProbe(fifo=probe_fifo, threshold_s=args.stall_threshold_ms * 1e-3).start()
+    probe = StallProbe(fifo=probe_fifo, cpus=all_cpus, threshold_s=args.stall_threshold_ms * 1e-3).start()
     lag = _PlcLagSampler(plc, args.sample_every_s, ask_plc=args.ask_plc_lag)
     rule = FaultRule(
         period_s=1.0 / cfg.loop.rate_hz,
@@ -280,9 +295,14 @@ def soak_realtime(args, data_dir: Path) -> dict:
 
     def fault_rows() -> list[dict]:
         # the loop stamps faults relative to its start on time.monotonic, the probes' clock
-        return [
-            {"t_s": t, "code": c, "name": FaultCode(c).name, "cause": why} for t, c, why in list(loop.stats.faults)
-        ]
+        rows = []
+        for i, (t, c, why) in enumerate(list(loop.stats.faults)):
+            row = {"t_s": t, "code": c, "name": FaultCode(c).name, "cause": why}
+            run = late_run_s(fault_cycles.get(i), t, rule.period_s)
+            if run is not None:
+                row["late_run_s"] = round(run, 5)
+            rows.append(row)
+        return rows
 
     def classify_so_far(stalls=None) -> tuple[dict, list]:
         """The faults so far against the stalls near them (bounded work: this runs every sample)."""
@@ -387,6 +407,8 @@ def soak_realtime(args, data_dir: Path) -> dict:
         "rate_hz": cfg.loop.rate_hz,
         "duration_s": args.duration,
         "sched_fifo": args.fifo or None,
+        "loop_cpu": args.loop_cpu,
+        "plc_cpus": sorted(args.plc_cpus) if args.plc_cpus else None,
         "supervision": {
             "overrun_cycles": cfg.supervision.overrun_cycles,
             "stale_cycles": cfg.supervision.stale_cycles,
@@ -535,7 +557,13 @@ def reclassify(path: str) -> dict:
     stalls = [Stall(a, b, c, cpu) for a, b, c, cpu in d["stalls_raw"]]
     known = FaultRule.__dataclass_fields__
     rule = FaultRule(**{k: v for k, v in d["classifier_rule"].items() if k in known})
-    faults = [{k: f[k] for k in ("t_s", "code", "name", "cause")} for f in d["fault_classification"]]
+    faults = []
+    for f in d["fault_classification"]:
+        row = {k: f[k] for k in ("t_s", "code", "name", "cause")}
+        run = late_run_s(f.get("cycles_before"), f["t_s"], rule.period_s)
+        if run is not None:
+            row["late_run_s"] = round(run, 5)
+        faults.append(row)
     v = classify_faults(faults, stalls, rule, cpus=d["host_stalls"].get("cpus"))
     return {
         "faults_total": v["faults_total"],
@@ -545,6 +573,28 @@ def reclassify(path: str) -> dict:
         "fault_classification": v["faults"],
         "host_stalls": summarize_stalls(stalls, len(d["host_stalls"]["cpus"])),
     }
+
+
+def _placement(ap: argparse.ArgumentParser, args) -> None:
+    """Resolve ``--loop-cpu`` / ``--plc-cpus`` against the CPUs this process may use (None: not pinned)."""
+    avail = sorted(os.sched_getaffinity(0))
+    if args.loop_cpu is None:
+        args.loop_cpu = avail[-1] if len(avail) >= 2 else -1
+    if args.loop_cpu == -1:
+        args.loop_cpu = None
+    elif args.loop_cpu not in avail:
+        ap.error(f"--loop-cpu {args.loop_cpu}: not one of this process's CPUs {avail}")
+    if args.plc_cpus is None:
+        rest = [c for c in avail if c != args.loop_cpu]
+        args.plc_cpus = set(rest) if args.loop_cpu is not None and rest else None
+    else:
+        try:
+            cpus = {int(x) for x in args.plc_cpus.split(",") if x.strip()}
+        except ValueError:
+            ap.error(f"--plc-cpus {args.plc_cpus!r}: not a comma-separated list of CPU numbers")
+        if not cpus or not cpus <= set(avail):
+            ap.error(f"--plc-cpus {args.plc_cpus!r}: not a non-empty subset of this process's CPUs {avail}")
+        args.plc_cpus = cpus
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -578,8 +628,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ask-plc-lag", action="store_true",
                     help="realtime: also ask the soft-PLC for its lag at each sample (perturbs it: its status call "
                     "holds its GIL ~18 ms; default: its lag only from each process's final status)")
+    ap.add_argument(
+        "--loop-cpu", type=int, default=None, metavar="CPU",
+        help="realtime: pin this process (the loop and all its threads) to CPU, as the systemd unit's CPUAffinity= "
+        "does (default: the highest CPU when there are two or more; -1: not pinned)",
+    )
+    ap.add_argument(
+        "--plc-cpus", default=None, metavar="LIST",
+        help="realtime: CPUs of the soft-PLC process, comma-separated (default: all but --loop-cpu)",
+    )
     ap.add_argument("--json", action="store_true", help="one-line JSON (default: indented)")
     args = ap.parse_args(argv)
+    _placement(ap, args)
     if args.mode == "classify":
         if not args.result:
             ap.error("classify needs the path of a saved realtime result")

@@ -142,7 +142,9 @@ class FaultRule:
     resolution_s: float = 0.0005
 
 
-def fault_window(code: str, t_fault_s: float, rule: FaultRule) -> tuple[float, float, float] | None:
+def fault_window(
+    code: str, t_fault_s: float, rule: FaultRule, late_run_s: float | None = None
+) -> tuple[float, float, float] | None:
     """``(lo, hi, need)``: a fault ``code`` at ``t_fault_s`` is explained by the host when the probes were
     stopped for at least ``need`` seconds within ``[lo, hi]``; None for a code no stall can produce.
 
@@ -154,7 +156,7 @@ def fault_window(code: str, t_fault_s: float, rule: FaultRule) -> tuple[float, f
     ========================  ==================================  ====================================
     fault                     window                              stopped at least
     ========================  ==================================  ====================================
-    ``DEADLINE_OVERRUN``      ``[t − overrun_cycles·T − W, t + T]``  ``overrun_cycles × T``
+    ``DEADLINE_OVERRUN``      ``[t − R − W, t + T]``               ``overrun_cycles × T``
     ``LINK_TIMEOUT``          ``[t − W, t + io_timeout_s + W]``   ``io_timeout_s`` (the read's bound)
     ``LINK_DOWN``             ``[t − io_timeout_s − 2T − W, t+T]``  ``io_timeout_s`` (the write before)
     ``STALE_DATA``            ``[t − stale_cycles·T − W, t + T]``  ``(stale_cycles − 1) × T``
@@ -167,11 +169,17 @@ def fault_window(code: str, t_fault_s: float, rule: FaultRule) -> tuple[float, f
     cycle ``n`` periods late misses ``n``), so the stopped time may come in
     several pieces (a hypervisor often stops a vCPU many times in a burst,
     each stop shorter than the tolerance) — but it must add up to the
-    tolerance inside a window only ``W`` longer than it.
+    tolerance inside the run of late cycles that ended in the fault: ``R`` is
+    that run's length (``late_run_s``, :func:`late_run_s`, from the loop's
+    records) and at least ``overrun_cycles × T``.  Until session 4 ``R`` was
+    always ``overrun_cycles × T``, which cut a long run in two: a 97.8 ms gap
+    of the loop with 85 ms of it stopped was judged on its last 30 ms alone
+    (finding 14, docs/reliability.md).
     """
     T, w, t = rule.period_s, rule.window_periods * rule.period_s, t_fault_s
     if code in _TIMING_CODES:
-        return t - rule.overrun_cycles * T - w, t + T, rule.overrun_cycles * T
+        run = max(rule.overrun_cycles * T, late_run_s or 0.0)
+        return t - run - w, t + T, rule.overrun_cycles * T
     if code in _READ_CODES:
         return t - w, t + rule.io_timeout_s + w, rule.io_timeout_s
     if code in _WRITE_CODES:
@@ -183,6 +191,39 @@ def fault_window(code: str, t_fault_s: float, rule: FaultRule) -> tuple[float, f
     return None
 
 
+def late_run_s(cycles_before: dict | None, t_fault_s: float, period_s: float) -> float | None:
+    """Length of the run of late cycles that ends with the cycle stamped ``t_fault_s``, from the loop's records.
+
+    ``cycles_before`` is the soak's record of the cycles before a fault
+    (``t0_s``: the first one's start on the faults' clock; ``period_ms``: each
+    cycle's start minus the previous one's).  A cycle started more than a
+    period after its deadline — the previous start plus a period once the
+    loop is late — is one whose interval exceeds two periods; the run is the
+    sum of those intervals back from the fault's cycle to the last cycle on
+    time.  None when the records do not reach the fault's cycle.
+    """
+    if not cycles_before or "t0_s" not in cycles_before:
+        return None
+    iv = [x * 1e-3 for x in cycles_before.get("period_ms") or []]
+    if not iv:
+        return None
+    # starts of the recorded cycles (the first interval is the first cycle's own, before t0_s)
+    starts, t = [], cycles_before["t0_s"]
+    for k, x in enumerate(iv):
+        if k:
+            t += x
+        starts.append(t)
+    # the fault's cycle: its start is the fault's stamp (rounded to 0.1 ms in the record)
+    k = min(range(len(starts)), key=lambda j: abs(starts[j] - t_fault_s))
+    if abs(starts[k] - t_fault_s) > 0.5 * period_s + 1e-3:
+        return None
+    run = 0.0
+    while k >= 0 and iv[k] > 2.0 * period_s:
+        run += iv[k]
+        k -= 1
+    return run
+
+
 def classify_faults(
     faults: Iterable[dict], stalls: Sequence[Stall], rule: FaultRule, cpus: Iterable[int] | None = None
 ) -> dict:
@@ -192,8 +233,8 @@ def classify_faults(
     ----------
     faults : iterable of dict
         Each with ``t_s`` (the loop's fault time, on the stalls' clock) and
-        ``name`` (the :class:`runtime.faults.FaultCode` name); other keys are
-        kept.
+        ``name`` (the :class:`runtime.faults.FaultCode` name), and optionally
+        ``late_run_s`` (:func:`late_run_s`); other keys are kept.
     stalls : sequence of Stall
         Every gap the probes recorded, on the same clock as ``t_s``.
     rule : FaultRule
@@ -215,7 +256,7 @@ def classify_faults(
     cpus = sorted(cpus) if cpus is not None else sorted({s.cpu for s in stalls if s.cpu is not None})
     out = []
     for f in faults:
-        win = fault_window(f["name"], f["t_s"], rule)
+        win = fault_window(f["name"], f["t_s"], rule, f.get("late_run_s"))
         row = {**f}
         if win is None:
             row.update(explained=False, why="no host stall can cause this code")

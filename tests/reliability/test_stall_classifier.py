@@ -100,6 +100,40 @@ def test_time_stopped_on_any_cpu_counts_once_and_every_cpu_at_once_is_reported()
     assert v["cpus"] == [0, 1]
 
 
+def _cycles(t_fault: float, intervals_ms: list[float]) -> dict:
+    """The soak's record of the cycles up to the fault's (the last interval is the fault cycle's)."""
+    iv = list(intervals_ms)
+    return {"t0_s": round(t_fault - sum(iv[1:]) * 1e-3, 4), "period_ms": iv}
+
+
+def test_the_late_run_is_read_back_from_the_cycles_to_the_last_one_on_time():
+    on_time = [2.0] * 30
+    assert stall_probe.late_run_s(_cycles(100.0, [*on_time, 97.8]), 100.0, T) == pytest.approx(0.0978)
+    # two late cycles in a row (a stall, then the re-anchored cycle late again): both belong to the run
+    assert stall_probe.late_run_s(_cycles(100.0, [*on_time, 30.0, 12.0]), 100.0, T) == pytest.approx(0.042)
+    # the record may end a cycle after the fault: the fault's own cycle is found by its start
+    rec = _cycles(100.002, [*on_time, 97.8, 2.0])
+    assert stall_probe.late_run_s(rec, 100.0, T) == pytest.approx(0.0978)
+    assert stall_probe.late_run_s(_cycles(100.0, on_time), 100.0, T) == 0.0
+    assert stall_probe.late_run_s(_cycles(50.0, on_time), 100.0, T) is None  # records from elsewhere
+    assert stall_probe.late_run_s(None, 100.0, T) is None
+
+
+def test_a_long_late_run_is_judged_on_the_stall_inside_all_of_it():
+    """Finding 14: a 97.8 ms gap of the loop, the guest stopped for 85 ms of it but only 16.5 in its last 30 ms."""
+    t = 100.0
+    stalls = [gap(t - 0.0976, 0.050, 0), gap(t - 0.0476, 0.0154, 1), gap(t - 0.028, 0.0165, 0)]
+    short = fault(t)
+    long_run = {**short, "late_run_s": 0.0978}
+    assert not classify_faults([short], stalls, RULE)["faults"][0]["explained"]
+    row = classify_faults([long_run], stalls, RULE)["faults"][0]
+    assert row["explained"] and row["stopped_ms"] > 80.0
+    # the same stalls long before a run that is itself short: still unexpected
+    assert not classify_faults([{**short, "late_run_s": 0.022}], stalls, RULE)["faults"][0]["explained"]
+    # a run shorter than the tolerance never narrows the window below the old one
+    assert classify_faults([{**short, "late_run_s": 0.001}], [gap(t - 0.026, 0.0259)], RULE)["faults"][0]["explained"]
+
+
 # ----------------------------------------------------------------------------------------
 # link, stale data, PLC watchdog, and codes no stall can cause
 # ----------------------------------------------------------------------------------------
