@@ -21,7 +21,10 @@ then a new ``cycle_start`` edge), so one fault does not end the soak.  Modes:
     (default 10,000 strokes).
 ``realtime``
     ``fbpress sim serve`` in its own process, the loop here over S7 on the
-    wall clock, as in production (default 1,800 s).  A host-stall probe per
+    wall clock, as in production (default 1,800 s); ``--loop-cpu`` pins this
+    process to one CPU as the systemd unit pins the service, and the soft-PLC
+    to the others (``--plc-cpus``; off by default, see finding 14 in
+    docs/reliability.md).  A host-stall probe per
     CPU (:mod:`stall_probe`, ``SCHED_FIFO`` above the loop) records every
     gap of the machine; each fault is then classified as explained by a
     measured stall or unexpected (the rule: :func:`stall_probe.fault_window`),
@@ -578,8 +581,6 @@ def reclassify(path: str) -> dict:
 def _placement(ap: argparse.ArgumentParser, args) -> None:
     """Resolve ``--loop-cpu`` / ``--plc-cpus`` against the CPUs this process may use (None: not pinned)."""
     avail = sorted(os.sched_getaffinity(0))
-    if args.loop_cpu is None:
-        args.loop_cpu = avail[-1] if len(avail) >= 2 else -1
     if args.loop_cpu == -1:
         args.loop_cpu = None
     elif args.loop_cpu not in avail:
@@ -629,13 +630,14 @@ def main(argv: list[str] | None = None) -> int:
                     help="realtime: also ask the soft-PLC for its lag at each sample (perturbs it: its status call "
                     "holds its GIL ~18 ms; default: its lag only from each process's final status)")
     ap.add_argument(
-        "--loop-cpu", type=int, default=None, metavar="CPU",
+        "--loop-cpu", type=int, default=-1, metavar="CPU",
         help="realtime: pin this process (the loop and all its threads) to CPU, as the systemd unit's CPUAffinity= "
-        "does (default: the highest CPU when there are two or more; -1: not pinned)",
+        "does (default -1: not pinned; on a 2-vCPU VM a soft-PLC left one vCPU fails when that vCPU runs slow, "
+        "finding 14)",
     )
     ap.add_argument(
         "--plc-cpus", default=None, metavar="LIST",
-        help="realtime: CPUs of the soft-PLC process, comma-separated (default: all but --loop-cpu)",
+        help="realtime: CPUs of the soft-PLC process, comma-separated (default: all but --loop-cpu, when pinned)",
     )
     ap.add_argument("--json", action="store_true", help="one-line JSON (default: indented)")
     args = ap.parse_args(argv)
