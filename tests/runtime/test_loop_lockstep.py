@@ -274,6 +274,31 @@ def test_a_write_that_times_out_is_published_as_link_timeout_not_link_down(tmp_p
     assert h.loop.stats.faults[-1][1] == int(FaultCode.LINK_TIMEOUT)
 
 
+def _hold_one_read_in_fr(h: Harness, stale: bool) -> tuple[float, dict]:
+    """In FR at speed, hold the next read up 15 ms (the PLC scans on), then tick 3 cycles.
+
+    ``stale``: the held answer carries the data of its request (the next
+    one is then 15 scans newer); else it carries the data of its answer.
+    Returns the position before, and the read count.
+    """
+    assert h.until(lambda: h.stage == Stage.FR and h.loop.estimator.speed_m_s < -0.12, max_s=10.0)
+    link, sim = h.loop.link, h.sim
+    real_read = link.read_block
+    calls = {"n": 0}
+
+    def read():
+        calls["n"] += 1
+        data = bytes(real_read()) if stale else None
+        if calls["n"] == 1:
+            sim.advance(0.015)
+        return data if stale else real_read()
+
+    link.read_block = read
+    x0 = h.loop.inputs.position_m
+    h.ticks(3)
+    return x0, calls
+
+
 def test_a_slow_but_fresh_answer_is_not_a_position_spike(tmp_path):
     """The PLC answers one read 15 ms late with a fresh sample (FR, ≈ 150 mm/s): 2.5 mm more travel, no fault.
 
@@ -281,20 +306,7 @@ def test_a_slow_but_fresh_answer_is_not_a_position_spike(tmp_path):
     samples (the PLC's heartbeat), not the 2 ms between the two cycle starts.
     """
     h = Harness(tmp_path)
-    assert h.until(lambda: h.stage == Stage.FR and h.loop.estimator.speed_m_s < -0.12, max_s=10.0)
-    link, sim = h.loop.link, h.sim
-    real_read = link.read_block
-    calls = {"n": 0}
-
-    def one_late_answer():
-        calls["n"] += 1
-        if calls["n"] == 1:
-            sim.advance(0.015)  # the answer is held up; the PLC keeps scanning, so the data are fresh
-        return real_read()
-
-    link.read_block = one_late_answer
-    x0 = h.loop.inputs.position_m
-    h.ticks(3)
+    x0, calls = _hold_one_read_in_fr(h, stale=False)
     assert calls["n"] >= 1
     assert h.loop.inputs.position_m < x0 - 0.0025  # the late sample did carry the extra travel
     assert h.stage == Stage.FR, (h.stage, h.loop.machine.fault_code)
@@ -323,22 +335,9 @@ def test_a_stale_answer_then_a_fresh_one_is_not_a_position_spike(tmp_path):
     stays near the slide's speed.
     """
     h = Harness(tmp_path)
-    assert h.until(lambda: h.stage == Stage.FR and h.loop.estimator.speed_m_s < -0.12, max_s=10.0)
-    link, sim = h.loop.link, h.sim
-    real_read = link.read_block
-    calls = {"n": 0}
-
-    def stale_then_fresh():
-        calls["n"] += 1
-        data = bytes(real_read())
-        if calls["n"] == 1:
-            sim.advance(0.015)  # the answer (with the data of its request) is held up while the PLC scans on
-        return data
-
-    link.read_block = stale_then_fresh
-    h.ticks(3)
+    _, calls = _hold_one_read_in_fr(h, stale=True)
     assert calls["n"] >= 2
     assert h.stage == Stage.FR, (h.stage, h.loop.machine.fault_code)
     assert h.loop.stats.faults == []
-    v_true = float(sim.plant.v[0])
+    v_true = float(h.sim.plant.v[0])
     assert abs(h.loop.estimator.speed_m_s - v_true) < 0.2 * abs(v_true), (h.loop.estimator.speed_m_s, v_true)
