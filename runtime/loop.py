@@ -43,7 +43,7 @@ from runtime.learning import build_learning
 from runtime.link import Link, LinkError, LinkProtocolError, LinkTimeoutError
 from runtime.phased import PhasedController
 from runtime.profile import RampClock, SpeedProfile
-from runtime.sample_clock import heartbeat_steps, plc_sample_interval
+from runtime.sample_clock import heartbeat_steps, plc_sample_interval, tolerated_lag_s
 from runtime.stages import MOTION_STAGES, Stage, StageInputs, StageMachine, k_s
 from runtime.supervision import Supervisor
 from runtime.telemetry import Ring, StrokeWriter
@@ -128,8 +128,7 @@ class ControlLoop:
         self.profile = SpeedProfile(config.profile)
         self.ramp = RampClock(config.profile)
         self.supervisor = Supervisor(config.supervision)
-        # a sample may lag its request by as much as supervision lets the heartbeat stand still
-        self._sample_lag_s = (config.supervision.stale_cycles - 1) * self.period
+        self._sample_lag_s = tolerated_lag_s(config.supervision.stale_cycles, self.period)
         bl = self._bl_override
         if bl is None and config.bl_controller == "fuzzy":
             from runtime.fuzzy_pid import FuzzyPid
@@ -340,8 +339,9 @@ class ControlLoop:
         On the PLC's clock when configured (heartbeat steps × its period), so
         that network and PC jitter do not turn into speed noise; 0 when the
         PLC has not sampled since (same heartbeat).  Falls back to the PC's
-        clock (answer to answer) when the PC's clock refutes the heartbeat
-        (:mod:`runtime.sample_clock`: first sample, a re-initialised heartbeat).
+        clock (answer to answer) for the first sample after connecting and
+        when the PC's clock refutes the heartbeat (:mod:`runtime.sample_clock`:
+        a re-initialised counter, a wrong period).
         """
         dt_pc = t_read - self._last_sample_t
         p = self.cfg.plc

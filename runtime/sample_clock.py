@@ -31,6 +31,16 @@ def heartbeat_steps(heartbeat: int, last_heartbeat: int) -> int:
     return ((heartbeat - last_heartbeat + _HALF) & _MASK) - _HALF
 
 
+def tolerated_lag_s(stale_cycles: int, period_s: float) -> float:
+    """How much older than its request a sample may be and still pass supervision [s].
+
+    The stale-data check lets ``plc_heartbeat`` stand still for
+    ``stale_cycles - 1`` loop cycles, so a sample may be that old when it is
+    answered; the bound of :func:`plc_sample_interval` must not refute it.
+    """
+    return (stale_cycles - 1) * period_s
+
+
 def plc_sample_interval(
     steps: int,
     heartbeat_period_s: float,
@@ -53,9 +63,8 @@ def plc_sample_interval(
         minus the earlier sample's request time.
     lag_s : float
         How much older than its request a sample may be and still pass
-        supervision (the stale-data check lets a heartbeat stand still for
-        ``stale_cycles - 1`` cycles): the bounds are widened by it, so a PLC
-        whose scans fell behind and caught up is not refuted.
+        supervision (:func:`tolerated_lag_s`): the bounds are widened by it,
+        so a PLC whose scans fell behind and caught up is not refuted.
 
     Returns
     -------

@@ -26,7 +26,7 @@ from runtime.hardware import PressState
 from runtime.phased import PhasedController
 from runtime.pid import Pid, PidGains
 from runtime.profile import RampClock, SpeedProfile
-from runtime.sample_clock import heartbeat_steps, plc_sample_interval
+from runtime.sample_clock import heartbeat_steps, plc_sample_interval, tolerated_lag_s
 from runtime.stages import MOTION_STAGES, Stage, StageInputs, StageMachine, k_s
 from runtime.supervision import Supervisor
 from tuning.tune_plc import ks_code
@@ -97,7 +97,7 @@ class RuntimeChain:
         self.period = 1.0 / config.loop.rate_hz
         self._sample_clock = config.plc.sample_clock
         self._hb_period = config.plc.heartbeat_period_s
-        self._sample_lag_s = (config.supervision.stale_cycles - 1) * self.period
+        self._sample_lag_s = tolerated_lag_s(config.supervision.stale_cycles, self.period)
         self._last_sample_t = 0.0
         self._last_sample_hb = 0
         self.estimator = VelocityEstimator(config.estimator)

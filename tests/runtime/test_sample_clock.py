@@ -8,10 +8,10 @@ import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from runtime.sample_clock import heartbeat_steps, plc_sample_interval
+from runtime.sample_clock import heartbeat_steps, plc_sample_interval, tolerated_lag_s
 
 P = 0.001  # PLC period
-LAG = 0.008  # (stale_cycles - 1) × a 2 ms loop period
+LAG = tolerated_lag_s(5, 0.002)  # the production defaults: stale_cycles 5 at 500 Hz
 
 
 def test_steps_cross_the_dint_wrap():
@@ -73,3 +73,9 @@ def test_every_pair_a_plc_could_have_served_is_accepted(t_req_a, io_a, gap, io_b
     assume(k_b > k_a)
     dt = plc_sample_interval(k_b - k_a, P, min_s=t_req_b - t_arr_a, max_s=t_arr_b - t_req_a, lag_s=0.0)
     assert dt == pytest.approx((k_b - k_a) * P)
+
+
+def test_the_tolerated_lag_is_what_the_stale_data_check_lets_pass():
+    # stale_cycles = 5: a heartbeat unchanged over 4 cycles is not yet a fault
+    assert tolerated_lag_s(5, 0.002) == pytest.approx(0.008)
+    assert tolerated_lag_s(2, 0.001) == pytest.approx(0.001)
