@@ -336,7 +336,7 @@ class SoftPlc:
         x_m = float(plant.sensor_position_m()[0])  # once per scan: the one BTL7 sample of this scan
         out = self.outputs
         if live:
-            pump, valve = self._played(cmd)
+            pump, valve = self._played(cmd, float(plant.p_f[0]) / BAR)
             rpm = _clamp(_finite_or_zero(pump), -self.pump_max_rpm, self.pump_max_rpm)
             out.valve_mA = _clamp(_finite_or_zero(valve), 0.0, cfg.valve_max_mA)
             self._stop_since = None
@@ -429,17 +429,19 @@ class SoftPlc:
             self.plc_to_pc[:] = self._tx
         return out
 
-    def _played(self, cmd: PcToPlc) -> tuple[float, float]:
-        """The commands this scan plays: the block's, ramped along its preview (``preview_ms`` > 0).
+    def _played(self, cmd: PcToPlc, fast_pressure_bar: float) -> tuple[float, float]:
+        """The commands this scan plays: the block's, damped on the fast pressure, ramped along its preview.
 
-        From ``preview_start_hb`` on, for at most ``preview_ms``, each heartbeat tick adds
-        ``pump_rpm_per_s`` / ``valve_mA_per_s`` × tick; before it, the commands as they are.
+        From ``preview_start_hb`` on, for at most ``preview_ms`` (> 0), each heartbeat tick adds
+        ``pump_rpm_per_s`` / ``valve_mA_per_s`` × tick; before it, the commands as they are.  The pump
+        command also loses ``damping_rpm_per_bar`` × (fast pressure − ``damping_ref_bar``).
         """
+        pump = cmd.pump_speed_rpm - cmd.damping_rpm_per_bar * (fast_pressure_bar - cmd.damping_ref_bar)
         if cmd.preview_ms <= 0:
-            return cmd.pump_speed_rpm, cmd.valve_current_mA
+            return pump, cmd.valve_current_mA
         ticks = ((self.heartbeat - cmd.preview_start_hb + 0x80000000) & 0xFFFFFFFF) - 0x80000000
         t = min(max(ticks, 0) * self.config.scan_period_s, cmd.preview_ms * 1e-3)
-        return cmd.pump_speed_rpm + cmd.pump_rpm_per_s * t, cmd.valve_current_mA + cmd.valve_mA_per_s * t
+        return pump + cmd.pump_rpm_per_s * t, cmd.valve_current_mA + cmd.valve_mA_per_s * t
 
     def _watchdog_s(self, watchdog_ms: int) -> float:
         """The PC watchdog in force: the PC's request, within the PLC's own bounds."""

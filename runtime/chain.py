@@ -119,6 +119,8 @@ class ControlChain:
         self._last_sample_req_t = self._last_sample_t = 0.0
         self._last_sample_hb: int | None = None
         self._age_s = 0.0
+        self._ramp_lead_s = 0.0  # how far past the cycle's start the profile's clock is read (estimator.lead)
+        self._position_sample = 0.0  # the latest sample's position (the profile's target now is read at it)
         self.configure(config, period_s)
 
     # ------------------------------------------------------------------
@@ -208,16 +210,20 @@ class ControlChain:
         lead = self.config.estimator.lead
         self._age_s = self._sample_age_s(t_answer)
         position = st.position_m if math.isfinite(st.position_m) else 0.0
+        self._position_sample = position
         speed_now = speed
         if lead != "none" and est.ready and math.isfinite(st.position_m):
             self.lead_s = self._lead_s(t_answer)
+            # the profile's clock looks to the same moment: the sample's time plus the lead, counted from the
+            # read's request (the cycle's start, where the stage machine's clock stands)
+            self._ramp_lead_s = max(t_answer - t_request - self._age_s + self.lead_s, 0.0)
             x_pred, v_pred = est.predict(self.lead_s)
             if math.isfinite(x_pred) and math.isfinite(v_pred):
                 position = x_pred
                 if lead == "link":
                     speed = v_pred
         else:
-            self.lead_s = 0.0
+            self.lead_s = self._ramp_lead_s = 0.0
         # a position step is judged over the time between its two samples, not between two cycle starts:
         # an answer that comes 15 ms late carries 15 ms more travel and is not a spike
         if link_ok and not fault:
@@ -258,9 +264,13 @@ class ControlChain:
             # FA's ramp may wait for lift-off (RampClock); other stages run on their time in stage
             pos = self.position_m
             t_ramp = self.ramp.ramp_time(stage, res.time_in_stage_s, self.speed_m_s, pos)
-            target = self.profile.target(stage, pos, t_ramp)
+            # the target is the profile's now (recorded, supervised); the command is for when it acts
+            # (estimator.lead: the predicted position, the profile's clock as far ahead)
+            target = self.profile.target(stage, self._position_sample, t_ramp)
+            t_cmd = t_ramp + self._ramp_lead_s if t_ramp > 0.0 else t_ramp
+            target_cmd = self.profile.target(stage, pos, t_cmd) if self.lead_s > 0.0 else target
             try:
-                out = self.controller.update(control_stage(stage), target, self.speed_m_s, dt, pos, state=st)
+                out = self.controller.update(control_stage(stage), target_cmd, self.speed_m_s, dt, pos, state=st)
             except ValueError as exc:
                 # a controller that found the press unfit (ControlFaultError) names the fault; else INTERNAL
                 code = exc.code if isinstance(exc, ControlFaultError) else FaultCode.INTERNAL
@@ -271,7 +281,9 @@ class ControlChain:
                 self.controller_error = str(exc)
             else:
                 cmd.pump_rpm, cmd.valve_mA = out.pump_rpm, out.valve_mA
-                self._preview(stage, st, pos, t_ramp, target, cmd)
+                self._preview(stage, st, pos, t_cmd, target_cmd, cmd)
+                cmd.damping_rpm_per_Pa = self.controller.damping_rpm_per_Pa
+                cmd.damping_ref_Pa = self.controller.damping_ref_Pa
                 cmd.k_fa, cmd.k_dt, cmd.k_bl, cmd.k_fr = k_s(stage)
                 cmd.controller_active = True
                 cmd.fault_code = 0
@@ -373,7 +385,9 @@ class ControlChain:
         heartbeat clock; 0 without it), the write's typical delay, and half a period: the command
         holds until the next one lands.
         """
-        lead = self._sample_age_s(t_answer) + self.write_delay_s + 0.5 * self.period
+        # with a preview the PLC ramps the command from where it lands; without, it holds it a period
+        hold = 0.0 if self.config.control.preview != "none" else 0.5 * self.period
+        lead = self._sample_age_s(t_answer) + self.write_delay_s + hold
         cap = self.config.estimator.lead_max_s
         return lead if lead < cap else cap
 

@@ -79,14 +79,16 @@ def test_wrong_size_is_refused():
 def test_another_layout_version_is_refused_naming_both():
     buf = bytearray(layout.PLC_TO_PC.size)
     layout.encode_plc_to_pc(layout.PlcToPc(layout_version=7), buf)
-    with pytest.raises(layout.LayoutVersionError, match=r"PLC serves layout 7\b.*this PC speaks layout 2\b"):
+    refused = rf"PLC serves layout 7\b.*this PC speaks layout {layout.LAYOUT_VERSION}\b"
+    with pytest.raises(layout.LayoutVersionError, match=refused):
         layout.decode_plc_to_pc(bytes(buf), layout.PlcToPc())
     with pytest.raises(layout.LayoutVersionError, match="layout 7"):
         layout.check_layout_version(bytes(buf[: layout.LAYOUT_VERSION_OFFSET + 2]))
 
 
 def test_the_layout_before_the_version_field_is_named_by_its_size():
-    with pytest.raises(layout.LayoutVersionError, match=r"PLC serves layout 1 \(24-byte block\).*layout 2"):
+    refused = rf"PLC serves layout 1 \(24-byte block\).*layout {layout.LAYOUT_VERSION}"
+    with pytest.raises(layout.LayoutVersionError, match=refused):
         layout.decode_plc_to_pc(b"\0" * 24, layout.PlcToPc())
 
 

@@ -382,6 +382,9 @@ class PhasedController:
         The pressure feedback's term of the last cycle (rpm; 0 in BL).
     preloading : bool
         True while FA pre-loads the fast cylinders (its target still 0).
+    damping_rpm_per_Pa, damping_ref_Pa : float
+        PLC-side damping (``pressure_feedback.plc_damping``): the gain the PLC applies to the fast
+        pressure's change since ``damping_ref_Pa``, the pressure this cycle's feedback used (gain 0: none).
     pressure_terms_active : bool
         Whether the controller was built with ``measured_pressures`` (the pressure terms can act).
     """
@@ -395,6 +398,7 @@ class PhasedController:
         "_hold",
         "_leak",
         "_measured",
+        "_plc_damping",
         "_pre_gain",
         "_pre_on",
         "_pre_p",
@@ -405,6 +409,8 @@ class PhasedController:
         "_valve_gain",
         "config",
         "controllers",
+        "damping_ref_Pa",
+        "damping_rpm_per_Pa",
         "feedforward",
         "learning",
         "outputs",
@@ -488,6 +494,9 @@ class PhasedController:
         self.feedforward = 0.0
         self.pressure_rpm = 0.0
         self.preloading = False
+        self._plc_damping = self._fb is not None and config.pressure_feedback.plc_damping
+        self.damping_rpm_per_Pa = 0.0
+        self.damping_ref_Pa = 0.0
         self._dirty = True
         self.safe()
 
@@ -577,6 +586,7 @@ class PhasedController:
                 f"PhasedController.update: target_m_s and speed_m_s must be finite, got {target_m_s!r}, {speed_m_s!r}"
             )
         pump = stage is not Stage.BL
+        self.damping_rpm_per_Pa = 0.0
         p_f = p_m = p_s = 0.0
         # read (and check) the pressures the active terms use, before anything changes
         if pump:
@@ -677,10 +687,14 @@ class PhasedController:
             if target <= 0.0:
                 # FA waits for lift-off: pressure loop up to the pre-load pressure, speed PID idle
                 cfg = self.config.FA
-                n = self._pre_gain * (self._pre_p - p_f)
+                raw = self._pre_gain * (self._pre_p - p_f)
                 step = (cfg.slew_per_s if cfg.slew_per_s is not None else math.inf) * dt
-                n = min(max(n, u_last - step, 0.0), u_last + step, cfg.output_max)
+                n = min(max(raw, u_last - step, 0.0), u_last + step, cfg.output_max)
                 self.pressure_rpm = 0.0
+                if self._plc_damping and n == raw:
+                    # the PLC runs this pressure loop on at its own rate: −gain × (p_f(now) − p_f(sample))
+                    self.damping_rpm_per_Pa = self._pre_gain
+                    self.damping_ref_Pa = p_f
                 return n
             # the ramp has started: hand the pump over to the speed loop without a bump
             self.preloading = False
@@ -698,6 +712,10 @@ class PhasedController:
                     # last command drove the other way, nothing of it is carried over
                     self._hand_over(ctl, target, speed)
         self.pressure_rpm = pr
+        if self._plc_damping:
+            # the PLC continues this cycle's feedback at its own rate: −gain × (p_f(now) − p_f(sample))
+            self.damping_rpm_per_Pa = fb.config.gain_rpm_per_Pa
+            self.damping_ref_Pa = p_f
         return ctl.update(target, speed, dt, ff + pr)
 
     def safe(self) -> Outputs:
@@ -718,6 +736,7 @@ class PhasedController:
         self.feedforward = 0.0
         self.pressure_rpm = 0.0
         self.preloading = False
+        self.damping_rpm_per_Pa = 0.0
         self.outputs.pump_rpm = 0.0
         self.outputs.valve_mA = 0.0
         return self.outputs

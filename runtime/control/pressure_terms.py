@@ -64,6 +64,12 @@ class PressureFeedbackConfig(BaseModel):
         allow_inf_nan=False,
         description="first-order filter on the target's finite-difference acceleration [s]",
     )
+    plc_damping: bool = Field(
+        False,
+        description="also send the gain to the PLC (pc_to_plc.damping_rpm_per_bar), whose 1 ms interrupt applies it to "
+        "the fast pressure's change since the sample the command was computed from: the damping then acts at the "
+        "PLC's rate and without the link's delay (docs/s7.md, \"PLC-side damping\")",
+    )
     fr_prime: Literal["hold", "measured"] = Field(
         "hold",
         description="reference pressure at FR entry (after BL the fast cylinders are near 0 bar): 'hold' = the "

@@ -70,6 +70,10 @@ class PressCommand:
     """Command preview: the PLC heartbeat the commands are for."""
     preview_s: float = 0.0
     """Command preview: how long the ramp runs from ``preview_start_hb`` [s] (0: no preview)."""
+    damping_rpm_per_Pa: float = 0.0
+    """PLC-side damping: pump speed the PLC takes away per Pa the fast pressure rose since ``damping_ref_Pa``."""
+    damping_ref_Pa: float = 0.0
+    """PLC-side damping: the fast pressure this command was computed from [Pa]."""
 
     def make_safe(self, fault_code: int) -> None:
         """The hold block: no flow commanded, no stage bit, not active, no preview, the fault code.
@@ -79,7 +83,7 @@ class PressCommand:
         """
         self.pump_rpm = 0.0
         self.valve_mA = 0.0
-        self.pump_rpm_per_s = self.valve_mA_per_s = self.preview_s = 0.0
+        self.pump_rpm_per_s = self.valve_mA_per_s = self.preview_s = self.damping_rpm_per_Pa = 0.0
         self.k_fa = self.k_dt = self.k_bl = self.k_fr = False
         self.controller_active = False
         self.fault_code = int(fault_code)
@@ -151,6 +155,8 @@ class PressHardware:
         out.valve_mA_per_s = cmd.valve_mA_per_s
         out.preview_start_hb = cmd.preview_start_hb
         out.preview_ms = math.floor(cmd.preview_s * 1e3 + 1e-9)
+        out.damping_rpm_per_bar = cmd.damping_rpm_per_Pa * BAR
+        out.damping_ref_bar = cmd.damping_ref_Pa / BAR
         encode_pc_to_plc(out, self._buf_out)
         self.link.write_block(self._buf_out)
         # Count only writes that landed: a failed write must not look alive.

@@ -74,8 +74,9 @@ class Block:
         }
 
 
-LAYOUT_VERSION = 2
-"""Version of this contract; ``plc_to_pc.layout_version`` must hold it (1: the 24-byte block without it)."""
+LAYOUT_VERSION = 3
+"""Version of this contract; ``plc_to_pc.layout_version`` must hold it (1: the 24-byte block without it;
+2: ``pc_to_plc`` without the PLC-side damping, 36 bytes)."""
 
 LAYOUT_VERSION_OFFSET = 24
 """Where ``layout_version`` sits in ``plc_to_pc``, in this and every later layout."""
@@ -129,7 +130,7 @@ PLC_TO_PC = Block(
 PC_TO_PLC = Block(
     name="pc_to_plc",
     db=11,
-    size=36,
+    size=44,
     fields=(
         Field("pc_heartbeat", 0, "DINT", doc="+1 every PC cycle; the PLC watches it"),
         Field("pump_speed_rpm", 4, "REAL", unit="rpm", doc="servo pump P1 speed command, + lifts the slide"),
@@ -162,6 +163,15 @@ PC_TO_PLC = Block(
             "preview_ms", 34, "INT", unit="ms",
             doc="command preview: the ramp runs this long after preview_start_hb, then holds (0 = no preview)",
         ),
+        Field(
+            "damping_rpm_per_bar", 36, "REAL", unit="rpm/bar",
+            doc="PLC-side damping: every scan the PLC adds −damping_rpm_per_bar × (fast_pressure − damping_ref_bar) "
+            "to the pump command (0 = off)",
+        ),
+        Field(
+            "damping_ref_bar", 40, "REAL", unit="bar",
+            doc="PLC-side damping: the fast pressure the PC computed this command from (the block's sample)",
+        ),
     ),
 )
 
@@ -181,8 +191,9 @@ _IN = struct.Struct(f">iffffBxhh{RING_SLOTS}h{RING_SLOTS}f")
 # heartbeat, pos, p_main, p_fast, p_supply, bits, source_stage, layout_version, ring stamps, ring positions
 _IN_HEAD = 8  # values before the ring
 _VERSION = struct.Struct(">h")
-_OUT = struct.Struct(">iffhBxhhhffih")
-# heartbeat, rpm, mA, stage, bits, fault_code, stroke_count, watchdog_ms, rpm/s, mA/s, preview start, preview ms
+_OUT = struct.Struct(">iffhBxhhhffihff")
+# heartbeat, rpm, mA, stage, bits, fault_code, stroke_count, watchdog_ms, rpm/s, mA/s, preview start, preview ms,
+# damping gain, damping reference
 assert _IN.size == PLC_TO_PC.size and _OUT.size == PC_TO_PLC.size
 
 _IN_BITS = tuple(f.name for f in PLC_TO_PC.fields if f.type == "BOOL")
@@ -267,6 +278,8 @@ class PcToPlc:
     valve_mA_per_s: float = 0.0
     preview_start_hb: int = 0
     preview_ms: int = 0
+    damping_rpm_per_bar: float = 0.0
+    damping_ref_bar: float = 0.0
 
 
 def decode_plc_to_pc(buf: bytes | bytearray | memoryview, out: PlcToPc) -> PlcToPc:
@@ -376,6 +389,8 @@ def encode_pc_to_plc(v: PcToPlc, buf: bytearray | memoryview) -> None:
         v.valve_mA_per_s,
         _wrap32(v.preview_start_hb),
         min(max(int(v.preview_ms), 0), 0x7FFF),
+        v.damping_rpm_per_bar,
+        v.damping_ref_bar,
     )
 
 
@@ -383,7 +398,7 @@ def decode_pc_to_plc(buf: bytes | bytearray | memoryview, out: PcToPlc) -> PcToP
     """Decode a ``pc_to_plc`` block (the soft-PLC's side of the contract)."""
     if len(buf) != _OUT.size:
         raise ValueError(f"pc_to_plc: expected {_OUT.size} bytes, got {len(buf)}")
-    hb, rpm, ma, stage, bits, fc, strokes, wd, rpm_s, ma_s, start, preview = _OUT.unpack_from(buf)
+    hb, rpm, ma, stage, bits, fc, strokes, wd, rpm_s, ma_s, start, preview, damp, damp_ref = _OUT.unpack_from(buf)
     out.pc_heartbeat = hb
     out.pump_speed_rpm = rpm
     out.valve_current_mA = ma
@@ -400,6 +415,8 @@ def decode_pc_to_plc(buf: bytes | bytearray | memoryview, out: PcToPlc) -> PcToP
     out.valve_mA_per_s = ma_s
     out.preview_start_hb = start
     out.preview_ms = preview
+    out.damping_rpm_per_bar = damp
+    out.damping_ref_bar = damp_ref
     return out
 
 

@@ -339,3 +339,24 @@ def test_the_command_preview_ramps_from_its_heartbeat_for_its_length_then_holds(
     # a block without a preview plays its commands as they are
     pc.run(0.004, pump_rpm_per_s=20000.0, preview_ms=0)
     assert fake_sim.plc.outputs.pump_rpm_cmd == 1000.0
+
+
+def test_the_plc_side_damping_takes_the_gain_times_the_fast_pressure_rise_off_the_pump(fake_sim, fake_plant):
+    # 2 rpm/bar about 60 bar: each scan plays 1000 − 2 × (p_f − 60 bar), whatever the block's age
+    pc = FakePc(fake_sim, pump_speed_rpm=1000.0, k_fa=True, damping_rpm_per_bar=2.0, damping_ref_bar=60.0)
+    for p_bar, want in ((60.0, 1000.0), (65.0, 990.0), (52.5, 1015.0)):
+        fake_plant.p_f[0] = p_bar * 1e5
+        pc.run(0.004)
+        assert fake_sim.plc.outputs.pump_rpm_cmd == pytest.approx(want), p_bar
+    # with a preview both play: the ramp adds to the damped command
+    fake_plant.p_f[0] = 65e5
+    hb = fake_sim.report().plc_heartbeat
+    pc.cmd.pc_heartbeat += 1
+    pc.cmd.pump_rpm_per_s, pc.cmd.preview_start_hb, pc.cmd.preview_ms = 10000.0, hb, 10
+    fake_sim.command(pc.cmd)
+    fake_sim.step_scans(5)
+    ticks = fake_sim.report().plc_heartbeat - hb
+    assert fake_sim.plc.outputs.pump_rpm_cmd == pytest.approx(990.0 + 10000.0 * ticks * 1e-3)
+    # gain 0 (every block the PC sends outside FA/DT/FR's speed and pre-load loops): the command as it is
+    pc.run(0.004, damping_rpm_per_bar=0.0, preview_ms=0)
+    assert fake_sim.plc.outputs.pump_rpm_cmd == 1000.0

@@ -74,3 +74,39 @@ def test_in_a_ramp_the_block_carries_the_feedforwards_rate_from_where_it_lands(t
 def test_without_the_preview_every_block_holds(tmp_path):
     rows, _ = _stroke(tmp_path, "none")
     assert all(r[5].preview_ms == 0 and r[5].pump_rpm_per_s == 0.0 and r[5].valve_mA_per_s == 0.0 for r in rows)
+
+
+def test_with_plc_damping_each_block_carries_the_pressure_loops_gain_and_the_pressure_it_used(tmp_path):
+    d = PressConfig().model_dump()
+    d["telemetry"]["data_dir"] = str(tmp_path)
+    d["loop"]["rate_hz"] = "auto"
+    d["control"]["preview"] = "feedforward"
+    d["control"]["pressure_feedback"]["plc_damping"] = True
+    cfg = PressConfig.model_validate(d)
+    sim = LockstepSim(seed=0, s7_timing="s7-1200", io_timeout_s=cfg.plc.io_timeout_s)
+    loop = ControlLoop(cfg, sim.link, sim.clock)
+    rows: list[tuple] = []
+    loop.observer = lambda lp: rows.append((
+        lp.machine.stage, lp.controller.preloading, lp.hw.state.fast_pressure_Pa,
+        decode_pc_to_plc(bytes(lp.hw._buf_out), PcToPlc()),
+    ))
+    sim.set_inputs(cycle_start=False)
+    loop.start()
+    for _ in range(5):
+        loop.tick()
+    sim.set_inputs(cycle_start=True)
+    while loop.stats.strokes < 1 and len(rows) < 2000:
+        loop.tick()
+    loop.stop()
+    assert loop.stats.strokes == 1 and not loop.stats.faults
+    fb = cfg.control.pressure_feedback.gain_rpm_per_Pa * 1e5
+    pre = cfg.control.preload.gain_rpm_per_Pa * 1e5
+    speed_loop = [r for r in rows if r[0] in (Stage.FA, Stage.DT, Stage.FR) and not r[1]]
+    preload = [r for r in rows if r[0] is Stage.FA and r[1] and r[3].damping_rpm_per_bar != 0.0]
+    assert len(speed_loop) > 30 and preload
+    for stage, _, p_f, block in speed_loop:
+        assert block.damping_rpm_per_bar == pytest.approx(fb, rel=1e-6), stage
+        assert block.damping_ref_bar == pytest.approx(p_f / 1e5, rel=1e-6), stage
+    assert all(r[3].damping_rpm_per_bar == pytest.approx(pre, rel=1e-6) for r in preload)
+    # YB1's stage and the safe blocks: nothing for the PLC to damp
+    assert all(r[3].damping_rpm_per_bar == 0.0 for r in rows if r[0] in (Stage.BL, Stage.IDLE))

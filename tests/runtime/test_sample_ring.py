@@ -8,7 +8,7 @@ from fbpress.runtime.chain import ControlChain
 from fbpress.runtime.config import PressConfig
 from fbpress.runtime.faults import FaultCode
 from fbpress.runtime.plc.hardware import PressState
-from fbpress.runtime.plc.layout import RING_SLOTS, LayoutVersionError, ring_slot, ring_stamp
+from fbpress.runtime.plc.layout import LAYOUT_VERSION, RING_SLOTS, LayoutVersionError, ring_slot, ring_stamp
 from fbpress.runtime.stroke.estimator import VelocityEstimator
 
 TICK = 1e-3
@@ -148,12 +148,13 @@ def test_the_loop_refuses_a_plc_of_another_layout_version_naming_both_and_writes
     from fbpress.runtime.loop import ControlLoop
 
     sim = LockstepSim(seed=0)
-    sim.plc.report.layout_version = 3  # a PLC program of another release
+    sim.plc.report.layout_version = LAYOUT_VERSION - 1  # the PLC program of the last release
     sim.step_scans(1)
     d = PressConfig().model_dump()
     d["telemetry"]["data_dir"] = str(tmp_path / "data")
     loop = ControlLoop(PressConfig.model_validate(d), sim.link, sim.clock)
-    with pytest.raises(LayoutVersionError, match=r"PLC serves layout 3\b.*this PC speaks layout 2\b"):
+    refused = rf"PLC serves layout {LAYOUT_VERSION - 1}\b.*this PC speaks layout {LAYOUT_VERSION}\b"
+    with pytest.raises(LayoutVersionError, match=refused):
         loop.run(duration_s=0.1)
     assert bytes(sim.plc.pc_to_plc) == bytes(len(sim.plc.pc_to_plc))  # not even a safe block went to it
     assert not sim.link.connected
@@ -170,7 +171,8 @@ def test_the_s7_link_names_a_layout_1_plc_by_its_24_byte_block():
     port = srv.start(0)
     try:
         link = S7Link("127.0.0.1", port)
-        with pytest.raises(LayoutVersionError, match=r"PLC serves layout 1 \(24-byte block\).*layout 2"):
+        refused = rf"PLC serves layout 1 \(24-byte block\).*layout {LAYOUT_VERSION}"
+        with pytest.raises(LayoutVersionError, match=refused):
             link.connect()
         assert not link.connected
     finally:

@@ -24,9 +24,12 @@ from fbpress.runtime.loop import ControlLoop
 from fbpress.runtime.stroke.stages import Stage
 from fbpress.tuning.tune.sim import ARM_CYCLES, StageEvaluator, reference_stroke
 
-CASES = {"ideal": ("ideal", 500.0, "none"), "s7-1200": ("s7-1200", "auto", "none"),
-         "s7-1200-preview": ("s7-1200", "auto", "feedforward")}
-"""Each run's S7 timing, ``loop.rate_hz`` and ``control.preview`` (the PLC ramping the commands between blocks)."""
+CASES = {"ideal": ("ideal", 500.0, "none", False), "s7-1200": ("s7-1200", "auto", "none", False),
+         "s7-1200-plc-damping": ("s7-1200", "auto", "feedforward", True), "s7-1200-preset": ("s7-1200",)}
+"""Each run's S7 timing, ``loop.rate_hz``, ``control.preview`` (the PLC ramping the commands between blocks)
+and ``control.pressure_feedback.plc_damping`` (the PLC damping the pump on the fast pressure every scan),
+on the defaults' gains; ``s7-1200-preset``: ``config/presets/s7-1200.toml`` as shipped (those three, the
+estimator's lead and the gains tuned for them)."""
 
 
 @pytest.fixture(scope="module", params=list(CASES))
@@ -44,11 +47,10 @@ PRESET = Path(__file__).resolve().parents[2] / "config" / "presets" / "s7-1200.t
 
 @pytest.fixture(scope="module")
 def config(tmp_path_factory, case) -> PressConfig:
-    # the preview runs on the gains tuned with it (the preset): with the 500 Hz gains the stroke is a
-    # following error (motion supervision), and the test is about equal costs, not about those gains
-    d = (load_config(PRESET) if CASES[case][2] != "none" else PressConfig()).model_dump()
+    d = (load_config(PRESET) if case == "s7-1200-preset" else PressConfig()).model_dump()
     d["telemetry"]["data_dir"] = str(tmp_path_factory.mktemp("data"))
-    _, d["loop"]["rate_hz"], d["control"]["preview"] = CASES[case]
+    if case != "s7-1200-preset":
+        _, d["loop"]["rate_hz"], d["control"]["preview"], d["control"]["pressure_feedback"]["plc_damping"] = CASES[case]
     # the stage's own cost: the next stage's term needs a second run per candidate and adds nothing here
     d["tuning"]["handover_weight"] = 0.0
     d["tuning"]["overshoot_weight"] = 1.5
@@ -113,7 +115,8 @@ def _loop_cost(config: PressConfig, stage: str, cycles: np.ndarray, scans: np.nd
     assert np.all(st[first : last + 1] == code)  # one stretch
     t0 = t_c[first]
     tc = config.tuning
-    assert tc.criterion == "itae"
+    weigh = {"itae": lambda t, e: (t - t0) * abs(e), "iae": lambda t, e: abs(e), "ise": lambda t, e: e * e}
+    criterion = weigh[tc.criterion]  # the config's (the preset tunes on ISE)
     pid = getattr(config.control, stage)
     u = valve if stage == "BL" else pump
     sat = np.mean((u[first : last + 1] <= pid.output_min) | (u[first : last + 1] >= pid.output_max))
@@ -125,7 +128,7 @@ def _loop_cost(config: PressConfig, stage: str, cycles: np.ndarray, scans: np.nd
         # the scans this cycle's target holds for: after its command was computed, up to the next one's
         for t, v in scans[(scans[:, 0] > t_c[k] + 1e-12) & (scans[:, 0] <= t_c[k + 1] + 1e-12)]:
             e = target[k] - v
-            J += (t - t0) * abs(e) * dts  # ITAE, the config's criterion (asserted above)
+            J += criterion(t, e) * dts
             peak = max(peak, direction * (v - plateau))
     overshoot = max(peak, 0.0) / abs(plateau)
     return J * (1.0 + tc.overshoot_weight * overshoot + tc.saturation_weight * sat)

@@ -48,6 +48,10 @@ def _scenario(rng: np.random.Generator, n: int):
     pump[odd < 0.02] = math.nan
     valve[(odd > 0.02) & (odd < 0.04)] = math.inf
     x = np.clip(np.cumsum(rng.normal(0.0, 1e-3, n)) + 0.05, 0.0, 0.1)
+    # the PLC-side damping: a gain (0 in some blocks) about a reference, against the fast pressure
+    damp = rng.choice([0.0, 2.0, 3.5, 35.0], n)
+    damp_ref = np.round(rng.uniform(0.0, 120.0, n))
+    p_f = rng.uniform(0.0, 130e5, n)
     # Inactive as the runtime is: in IDLE before the first stroke or after a landing (FR), never mid-stroke
     # (that is a fault, and the soft-PLC's stop, which a tuning run never meets).
     active, last = np.ones(n, dtype=bool), None
@@ -57,7 +61,7 @@ def _scenario(rng: np.random.Generator, n: int):
             if not active[k]:
                 p_m[k] = min(p_m[k], 1e5)  # landed: the main cylinder is at tank pressure
         last = st if st is not None else last
-    return stages, p_m, pump, valve, active, x
+    return stages, p_m, pump, valve, active, x, damp, damp_ref, p_f
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -75,8 +79,8 @@ def test_outputs_equal_the_soft_plc_for_three_presses_with_their_own_inputs(seed
         t = k * dt
         ks = np.zeros(P, dtype=np.int8)
         pump, valve, active, p_m = np.zeros(P), np.zeros(P), np.zeros(P, dtype=bool), np.zeros(P)
-        x_m = np.zeros(P)
-        for i, (stages, pm, pu, va, ac, xs) in enumerate(runs):
+        x_m, k_damp, ref, p_f = np.zeros(P), np.zeros(P), np.zeros(P), np.zeros(P)
+        for i, (stages, pm, pu, va, ac, xs, dk, dr, pf) in enumerate(runs):
             s = stages[k]
             cmd = PcToPlc(
                 pc_heartbeat=k + 1,
@@ -87,13 +91,20 @@ def test_outputs_equal_the_soft_plc_for_three_presses_with_their_own_inputs(seed
                 k_bl=s == "BL",
                 k_fr=s == "FR",
                 controller_active=bool(ac[k]),
+                damping_rpm_per_bar=dk[k],
+                damping_ref_bar=dr[k],
             )
             plcs[i].write_command(cmd)
             readings[i].p_m[0] = pm[k]
+            readings[i].p_f[0] = pf[k]
+            # the GA's blocks in the runtime's SI units, as PressHardware.write converts them
+            k_damp[i], ref[i], p_f[i] = dk[k] / 1e5, dr[k] * 1e5, pf[k]
             readings[i].x[0] = xs[k]
             ks[i] = ks_code(cmd.k_fa, cmd.k_dt, cmd.k_bl, cmd.k_fr)
             pump[i], valve[i], active[i], p_m[i], x_m[i] = pu[k], va[k], ac[k], pm[k], xs[k]
-        pop.scan(t, ks, pump, valve, active, p_m, x_m)
+        zero = np.zeros(P)
+        preview = (zero, zero, np.zeros(P, dtype=np.int64), zero, k_damp, ref)
+        pop.scan(t, ks, pump, valve, active, p_m, x_m, preview, k, p_f)
         for i in range(P):
             out = plcs[i].scan(t, readings[i])
             if k == 0:

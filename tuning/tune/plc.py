@@ -28,6 +28,8 @@ import numpy as np
 
 from fbpress.hil_sim.plc import PlcConfig
 
+_BAR = 1e5
+
 __all__ = ["KS_BL", "KS_DT", "KS_FA", "KS_FR", "KS_NONE", "PopulationPlc", "ks_code"]
 
 KS_NONE, KS_FA, KS_DT, KS_BL, KS_FR = 0, 1, 2, 3, 4
@@ -100,8 +102,9 @@ class PopulationPlc:
         active: np.ndarray,
         p_m: np.ndarray,
         x_m: np.ndarray | None = None,
-        preview: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
+        preview: tuple[np.ndarray, ...] | None = None,
         heartbeat: int = 0,
+        p_f: np.ndarray | None = None,
     ) -> None:
         """One PLC scan at time ``t`` for every press.
 
@@ -120,16 +123,24 @@ class PopulationPlc:
         x_m : numpy.ndarray, optional
             ``(P,)`` the position sensor's reading at the scan [m] (None: no tool-zone cap).
         preview : tuple of numpy.ndarray, optional
-            The command preview, ``(pump_rpm_per_s, valve_mA_per_s, preview_start_hb, preview_s)``, each
-            ``(P,)``; played as :meth:`fbpress.hil_sim.plc.SoftPlc.scan` plays it (None: none).
+            The command preview and the PLC-side damping, ``(pump_rpm_per_s, valve_mA_per_s,
+            preview_start_hb, preview_s[, damping_rpm_per_Pa, damping_ref_Pa])``, each ``(P,)``; played as
+            :meth:`fbpress.hil_sim.plc.SoftPlc.scan` plays them (None: none).
         heartbeat : int
             The PLC heartbeat of this scan (the preview counts ticks on it).
+        p_f : numpy.ndarray, optional
+            ``(P,)`` the fast-pressure sensor's reading at the scan [Pa] (the damping's input).
         """
         cfg = self.config
         pump = pump_rpm.astype(np.float32).astype(np.float64)
         valve = valve_mA.astype(np.float32).astype(np.float64)
         if preview is not None:
-            rpm_s, ma_s, start, preview_s = preview
+            rpm_s, ma_s, start, preview_s = preview[:4]
+            if len(preview) > 4 and p_f is not None:
+                # as the PLC does it, in its units: REAL rpm/bar × (bar − REAL bar)
+                k = (preview[4] * _BAR).astype(np.float32).astype(np.float64)
+                ref = (preview[5] / _BAR).astype(np.float32).astype(np.float64)
+                pump = pump - k * (p_f / _BAR - ref)
             # as in pc_to_plc: REAL rates, whole ms of preview, heartbeat ticks since the start (DINT wrap)
             ms = np.floor(preview_s * 1e3 + 1e-9)
             ticks = ((heartbeat - start.astype(np.int64) + 0x80000000) & 0xFFFFFFFF) - 0x80000000

@@ -193,6 +193,7 @@ class PressPopulation:
         self.position_m = (reading * 1e3).astype(np.float32).astype(np.float64) * _MM
         self.plc_ring_m[self.scans % RING_SLOTS] = self.position_m  # the PLC's ring, as the soft-PLC fills it
         self.p_m_true = st[:, self._ipm].copy()
+        self.p_f_true = st[:, self._ipf].copy()
         self.main_pressure_Pa = (self.p_m_true / _BAR).astype(np.float32).astype(np.float64) * _BAR
         self.fast_pressure_Pa = (st[:, self._ipf] / _BAR).astype(np.float32).astype(np.float64) * _BAR
         self.supply_pressure_Pa = (st[:, self._ips] / _BAR).astype(np.float32).astype(np.float64) * _BAR
@@ -203,7 +204,7 @@ class PressPopulation:
         pump_rpm: np.ndarray,
         valve_mA: np.ndarray,
         active: np.ndarray,
-        preview: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
+        preview: tuple[np.ndarray, ...] | None = None,
     ) -> None:
         """Advance one scan period with the held outputs, then scan with this command block.
 
@@ -230,7 +231,10 @@ class PressPopulation:
         self.scans += 1
         self.t = self.scans * self.scan_period_s
         self._publish()
-        plc.scan(self.t, ks, pump_rpm, valve_mA, active, self.p_m_true, self.sensor_m, preview, self.scans)
+        plc.scan(
+            self.t, ks, pump_rpm, valve_mA, active, self.p_m_true, self.sensor_m, preview, self.scans,
+            self.p_f_true,
+        )
 
     # ------------------------------------------------------------------ truth
     @property

@@ -125,17 +125,20 @@ class _Candidate:
 class _Blocks:
     """The ``pc_to_plc`` block each press's PLC holds, as arrays (K_s code, commands, preview)."""
 
-    def __init__(self, n: int, row: tuple = (0, 0.0, 0.0, False, 0.0, 0.0, 0, 0.0)) -> None:
-        ks, pump, valve, active, rpm_s, ma_s, start, preview_s = row
+    def __init__(self, n: int, row: tuple = (0, 0.0, 0.0, False, 0.0, 0.0, 0, 0.0, 0.0, 0.0)) -> None:
+        ks, pump, valve, active, rpm_s, ma_s, start, preview_s, damp, damp_ref = row
         self.ks = np.full(n, ks, dtype=np.int8)
         self.pump, self.valve = np.full(n, float(pump)), np.full(n, float(valve))
         self.active = np.full(n, bool(active))
         self.rpm_s, self.ma_s = np.full(n, float(rpm_s)), np.full(n, float(ma_s))
         self.start, self.preview_s = np.full(n, int(start), dtype=np.int64), np.full(n, float(preview_s))
+        self.damp, self.damp_ref = np.full(n, float(damp)), np.full(n, float(damp_ref))
 
     def args(self) -> tuple:
         """:meth:`PressPopulation.scan`'s arguments."""
-        return self.ks, self.pump, self.valve, self.active, (self.rpm_s, self.ma_s, self.start, self.preview_s)
+        return self.ks, self.pump, self.valve, self.active, (
+            self.rpm_s, self.ma_s, self.start, self.preview_s, self.damp, self.damp_ref
+        )
 
     def set(self, i: int, cand: _Candidate) -> None:
         """Press ``i``'s block from a candidate's command."""
@@ -144,16 +147,18 @@ class _Blocks:
         self.rpm_s[i], self.ma_s[i], self.start[i], self.preview_s[i] = (
             c.pump_rpm_per_s, c.valve_mA_per_s, c.preview_start_hb, c.preview_s
         )
+        self.damp[i], self.damp_ref[i] = c.damping_rpm_per_Pa, c.damping_ref_Pa
 
     def row(self, i: int) -> tuple:
         """Press ``i``'s block as plain values (for :attr:`StageEntry.held`)."""
         return (
             int(self.ks[i]), float(self.pump[i]), float(self.valve[i]), bool(self.active[i]),
             float(self.rpm_s[i]), float(self.ma_s[i]), int(self.start[i]), float(self.preview_s[i]),
+            float(self.damp[i]), float(self.damp_ref[i]),
         )
 
     def copy_from(self, other: _Blocks) -> None:
-        for name in ("ks", "pump", "valve", "active", "rpm_s", "ma_s", "start", "preview_s"):
+        for name in ("ks", "pump", "valve", "active", "rpm_s", "ma_s", "start", "preview_s", "damp", "damp_ref"):
             getattr(self, name)[:] = getattr(other, name)
 
 
@@ -180,9 +185,9 @@ class StageEntry:
     """The press at the scan the entry cycle's read took its data from."""
     next_duration_s: float | None = None
     """Duration of the following stage in the same stroke (None: FR, or the stroke did not get through it)."""
-    held: tuple = (0, 0.0, 0.0, False, 0.0, 0.0, 0, 0.0)
+    held: tuple = (0, 0.0, 0.0, False, 0.0, 0.0, 0, 0.0, 0.0, 0.0)
     """The command block the PLC holds then, the last cycle's (K_s code, pump rpm, YB1 mA, controller_active,
-    and the preview: rpm/s, mA/s, start heartbeat, duration)."""
+    the preview: rpm/s, mA/s, start heartbeat, duration, and the PLC-side damping: gain, reference)."""
 
 
 @dataclass
