@@ -121,6 +121,8 @@ class ControlChain:
         self._age_s = 0.0
         self._ramp_lead_s = 0.0  # how far past the cycle's start the profile's clock is read (estimator.lead)
         self._position_sample = 0.0  # the latest sample's position (the profile's target now is read at it)
+        self._sample_fault = FaultCode.NONE  # a ring sample this cycle found implausible
+        self._last_sample_dt = 0.0  # the interval the read's own sample was taken over
         self.configure(config, period_s)
 
     # ------------------------------------------------------------------
@@ -199,6 +201,8 @@ class ControlChain:
         speed = est.speed_m_s
         dt_sample = 0.0
         self.samples = 0
+        self._sample_fault = FaultCode.NONE
+        self._last_sample_dt = 0.0
         if link_ok and math.isfinite(st.position_m):
             # only a fresh sample updates the estimate, over the time since the last one it took
             dt_sample = self._sample_interval(t_request, t_answer, st.plc_heartbeat)
@@ -227,7 +231,10 @@ class ControlChain:
         # a position step is judged over the time between its two samples, not between two cycle starts:
         # an answer that comes 15 ms late carries 15 ms more travel and is not a spike
         if link_ok and not fault:
-            fault = self.supervisor.check_data(st, speed_now, self.target_m_s, dt_sample if dt_sample > 0.0 else dt)
+            # the read's own sample is judged over the time since the sample before it (a ring sample or
+            # the last read's)
+            step_dt = self._last_sample_dt if self._last_sample_dt > 0.0 else dt
+            fault = self._sample_fault or self.supervisor.check_data(st, speed_now, self.target_m_s, step_dt)
         if link_ok and not fault:
             # does the press answer the last cycle's command (its stage and target) on good data?
             fault = self.motion.check(self._commanded_stage, self.target_m_s, speed_now, st.main_pressure_Pa, dt)
@@ -353,11 +360,19 @@ class ControlChain:
                     i = h % RING_SLOTS
                     x = ring_m[i]
                     if stamps[i] == ring_stamp(h) and math.isfinite(x):
+                        # judged like the read's own sample (range, step, stuck), at the PLC's sampling
+                        code = self.supervisor.check_sample(x, pending * tick, self.target_m_s)
+                        if code:
+                            # the cycle faults: neither this sample nor the ring's later ones are fed
+                            self._sample_fault = code
+                            pending += back - 1
+                            break
                         est.update(x, pending * tick)
                         self.samples += 1
                         pending = 0
                 dt_sample = (pending + 1) * tick
             self._count_heartbeat(max(steps, 0), t_answer, hb)
+        self._last_sample_dt = dt_sample
         speed = est.update(st.position_m, dt_sample)
         self.samples += 1
         return speed

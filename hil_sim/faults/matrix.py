@@ -208,12 +208,19 @@ def bound(case: FaultCase, cfg: PressConfig, extra: dict[str, Any] | None = None
     P = (extra or {}).get("period_s") or cfg.loop.period_s
     io = cfg.plc.io_timeout_s
     if case.kind == "link":
+        if FaultCode.STALE_DATA in case.expect:
+            # the CP answers all along: a stale heartbeat is defined over supervision.stale_cycles reads
+            n = cfg.supervision.stale_cycles + 1
+            rule = "supervision.stale_cycles + 1 loop periods, at least 3 + plc.io_timeout_s"
+            return 1e3 * max(3 * P + io, n * P), rule
         return 1e3 * (3 * P + io), "3 loop periods + plc.io_timeout_s"
     if case.kind == "data":
         return 1e3 * 2 * P, "2 loop periods"
     if case.kind == "window":
-        n = cfg.supervision.stuck_cycles
-        return 1e3 * (n + 2) * P, "supervision.stuck_cycles + 2 loop periods (the fault is defined over that window)"
+        w = cfg.supervision.stuck_samples * cfg.plc.heartbeat_period_s
+        return 1e3 * (w + 2 * P), (
+            "supervision.stuck_samples PLC samples + 2 loop periods (the fault is defined over that window)"
+        )
     if case.kind == "timing":
         e = extra or {}
         starved = e.get("starved_s", e.get("stall_s", 0.03))
@@ -248,7 +255,9 @@ def bound_cycles(case: FaultCase, cfg: PressConfig, extra: dict[str, Any] | None
     if case.kind == "data":
         return 2
     if case.kind == "window":
-        return cfg.supervision.stuck_cycles + 2
+        P = e.get("period_s") or cfg.loop.period_s
+        w = cfg.supervision.stuck_samples * cfg.plc.heartbeat_period_s
+        return math.ceil(w / P - 1e-9) + 2
     if case.kind == "timing":
         return 3
     if case.kind == "service-stop":

@@ -40,10 +40,11 @@ class SupervisionConfig(BaseModel):
         10, ge=1, le=1000,
         description="this many consecutive deadlines missed (a cycle n periods late misses n) -> DEADLINE_OVERRUN",
     )
-    stuck_cycles: int = Field(
+    stuck_samples: int = Field(
         40, ge=5, le=10000,
-        description="position bit-identical for this many cycles while motion is commanded -> SENSOR_STUCK "
-        "(the BTL7 noise and 1 um resolution make an exactly repeated value implausible in motion)",
+        description="position bit-identical for this many consecutive samples (every PLC sample the ring brings, "
+        "1 ms apart, whatever the loop's rate) while motion is commanded -> SENSOR_STUCK (the BTL7 noise and "
+        "1 um resolution make an exactly repeated value implausible in motion)",
     )
     stuck_min_speed_m_s: float = Field(0.004, gt=0, description="'motion commanded' means |target| at least this")
     # motion supervision (runtime/stroke/motion.py); the defaults' basis: docs/reliability.md ("Motion supervision")
@@ -129,6 +130,33 @@ class Supervisor:
         for p in (s.main_pressure_Pa, s.fast_pressure_Pa, s.supply_pressure_Pa):
             if not (c.pressure_min_Pa <= p <= c.pressure_max_Pa):  # also catches NaN
                 return FaultCode.PRESSURE_RANGE
+        if self._hb_same == 0 or x != self._last_pos:  # a new sample (a repeated one was judged when it came)
+            code = self.check_sample(x, dt, target_m_s)
+            if code:
+                return code
+        if not math.isfinite(speed_m_s) or abs(speed_m_s) > c.max_speed_m_s:
+            return FaultCode.SPEED_IMPLAUSIBLE
+        return FaultCode.NONE
+
+    def check_sample(self, x: float, dt: float, target_m_s: float) -> FaultCode:
+        """Plausibility of one finite position sample: its range, its step, a stuck sensor.
+
+        Called for every sample the estimator takes (the PLC's ring brings those between two
+        reads), so a spike or a frozen value between reads is judged at the PLC's 1 ms sampling,
+        whatever the loop's rate.
+
+        Parameters
+        ----------
+        x : float
+            The sample [m].
+        dt : float
+            Time since the previous sample [s]: the step is judged over it.
+        target_m_s : float
+            The speed being commanded (for the stuck-sensor check).
+        """
+        c = self.cfg
+        if x < c.position_min_m or x > c.position_max_m:
+            return FaultCode.POSITION_RANGE
         last = self._last_pos
         self._last_pos = x
         if last is not None:
@@ -136,12 +164,10 @@ class Supervisor:
                 return FaultCode.SPEED_IMPLAUSIBLE
             if x == last and abs(target_m_s) >= c.stuck_min_speed_m_s:
                 self._pos_same += 1
-                if self._pos_same >= c.stuck_cycles:
+                if self._pos_same >= c.stuck_samples:
                     return FaultCode.SENSOR_STUCK
             else:
                 self._pos_same = 0
-        if not math.isfinite(speed_m_s) or abs(speed_m_s) > c.max_speed_m_s:
-            return FaultCode.SPEED_IMPLAUSIBLE
         return FaultCode.NONE
 
     def check_timing(self, lateness_s: float, period_s: float) -> FaultCode:

@@ -177,3 +177,42 @@ def test_the_s7_link_names_a_layout_1_plc_by_its_24_byte_block():
         assert not link.connected
     finally:
         srv.stop()
+
+
+class SpikyRingPlc(RingPlc):
+    """The ring PLC with a +5 mm reading on the heartbeats in ``spiky`` (a 3 ms glitch between two reads)."""
+
+    def __init__(self, heartbeat: int, spiky: set[int]) -> None:
+        self.spiky = spiky
+        super().__init__(heartbeat)
+
+    def _write(self) -> None:
+        super()._write()
+        if self.hb in self.spiky:
+            i = ring_slot(self.state.plc_heartbeat)
+            self.state.ring_position_m[i] += 5e-3
+
+
+@pytest.mark.parametrize("ticks", [2, 13])
+def test_a_spike_between_two_reads_is_implausible_at_any_poll_period_and_never_reaches_the_estimator(ticks):
+    chain = ControlChain(PressConfig())
+    est = RecordingEstimator(chain.config.estimator)
+    chain.estimator = est
+    start = 1000
+    spiky = {start + 3 * ticks + 1, start + 3 * ticks + 2, start + 3 * ticks + 3}  # inside one poll interval
+    plc = SpikyRingPlc(start, spiky)
+    t = start * TICK
+    chain.anchor(t)
+    chain.start_sampling(plc.state, t, t)
+    faults, fed = [], []
+    for _ in range(5):
+        plc.scan(ticks)
+        t = plc.hb * TICK
+        chain.sense(plc.state, t, t, t, ticks * TICK, True, FaultCode.NONE)
+        faults.append(chain.fault)
+        fed.append(len(est.taken))
+    assert FaultCode.SPEED_IMPLAUSIBLE in faults
+    k = faults.index(FaultCode.SPEED_IMPLAUSIBLE)
+    assert k == 3  # the cycle whose ring holds the spike's first sample
+    # up to that cycle's verdict the estimator took no spiky sample (after it the chain is faulted)
+    assert max(x for x, _ in est.taken[: fed[k]]) < RingPlc.position(plc.hb) + 1e-9
