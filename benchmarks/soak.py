@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import os
 import signal
@@ -170,7 +171,10 @@ def soak_lockstep(args, data_dir: Path) -> dict:
     from fbpress.hil_sim.lockstep import LockstepSim
 
     cfg = _config(args, data_dir)
-    sim = LockstepSim(seed=args.seed, io_timeout_s=cfg.plc.io_timeout_s, connect_timeout_s=cfg.plc.connect_timeout_s)
+    sim = LockstepSim(
+        seed=args.seed, io_timeout_s=cfg.plc.io_timeout_s, connect_timeout_s=cfg.plc.connect_timeout_s,
+        s7_timing=args.s7_timing,
+    )
     sim.set_inputs(cycle_start=False)
     loop = ControlLoop(cfg, sim.link, sim.clock)
     counter = RecordCounter(loop)
@@ -197,14 +201,15 @@ def soak_lockstep(args, data_dir: Path) -> dict:
         loop.stop()
     wall = time.perf_counter() - t0
     rss["after_stop_kib"] = rss_kib()
-    extra = {"mode": "lockstep", "seed": args.seed, "rate_hz": cfg.loop.rate_hz, "sim_s": round(sim.t, 1)}
+    extra = {"mode": "lockstep", "seed": args.seed, "rate_hz": cfg.loop.rate_hz, "sim_s": round(sim.t, 1),
+             "s7_timing": args.s7_timing}
     return _summary(loop, counter, data_dir, rss, wall, extra)
 
 
 def _recover_lockstep(sim, loop: ControlLoop) -> None:
     sim.clear()
     sim.pulse_reset(0.05)
-    for _ in range(int(0.5 * loop.cfg.loop.rate_hz)):
+    for _ in range(int(0.5 / loop.period)):
         loop.tick()
         if loop.machine.stage is Stage.IDLE:
             break
@@ -232,7 +237,9 @@ class _SoftPlc:
         if self.args.plc_cpus:
             os.sched_setaffinity(0, self.args.plc_cpus)
         try:
-            proc = SoftPlcProcess.start("--seed", str(self.args.seed), "--log-level", "warning", port=port)
+            proc = SoftPlcProcess.start(
+                "--seed", str(self.args.seed), "--log-level", "warning", "--s7-timing", self.args.s7_timing, port=port
+            )
         finally:
             os.sched_setaffinity(0, mine)
         if self.args.fifo:
@@ -288,7 +295,7 @@ def soak_realtime(args, data_dir: Path) -> dict:
     probe = StallProbe(fifo=probe_fifo, cpus=all_cpus, threshold_s=args.stall_threshold_ms * 1e-3).start()
     lag = _PlcLagSampler(plc, args.sample_every_s, ask_plc=args.ask_plc_lag)
     rule = FaultRule(
-        period_s=1.0 / cfg.loop.rate_hz,
+        period_s=cfg.loop.period_s,  # the nominal rate's; the period the loop picks replaces it at start
         overrun_cycles=cfg.supervision.overrun_cycles,
         stale_cycles=cfg.supervision.stale_cycles,
         io_timeout_s=cfg.plc.io_timeout_s,
@@ -346,6 +353,7 @@ def soak_realtime(args, data_dir: Path) -> dict:
     try:
         plc.proc.set_inputs(cycle_start=False)
         loop.start()
+        rule = dataclasses.replace(rule, period_s=loop.period)  # rate_hz = "auto": the loop picked it on the link
         lag.start(loop._t0)
         if args.fifo:
             # this (the loop's) thread only: the writer thread, started in start(), stays SCHED_OTHER
@@ -407,7 +415,9 @@ def soak_realtime(args, data_dir: Path) -> dict:
     extra = {
         "mode": "realtime",
         "seed": args.seed,
+        "s7_timing": args.s7_timing,
         "rate_hz": cfg.loop.rate_hz,
+        "period_ms": round(loop.period * 1e3, 3),
         "duration_s": args.duration,
         "sched_fifo": args.fifo or None,
         "loop_cpu": args.loop_cpu,
@@ -606,6 +616,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=1800.0, help="realtime: seconds to run (default 1800)")
     ap.add_argument("--seed", type=int, default=0, help="plant sensor-noise seed (default 0)")
     ap.add_argument("--config", default=None, help="runtime TOML (default: built-in defaults)")
+    ap.add_argument("--s7-timing", default="ideal", metavar="PRESET|FILE",
+                    help="how the soft-PLC answers S7 reads and writes, as fbpress bench --s7-timing (default ideal); "
+                    "with a slow link the config needs loop.rate_hz = 'auto' (config/presets/s7-1200.toml)"),
     ap.add_argument("--data-dir", default=None, help="trace directory (default: a temporary one, removed)")
     ap.add_argument("--report-every", type=int, default=500, help="lockstep: progress line every N strokes")
     ap.add_argument("--report-every-s", type=float, default=60.0, help="realtime: progress line every S seconds")

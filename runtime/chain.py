@@ -93,8 +93,9 @@ class ControlChain:
         How far ahead of the latest sample the current cycle's prediction looks [s].
     samples : int
         Position samples the estimator took this cycle (the PLC's ring brings every one since the last).
-    write_delay_s : float
-        The link's typical write delay [s] (the loop sets it from the link measured at start; 0: none).
+    write_delay_s, read_delay_s : float
+        The link's typical write and read delays [s] (the loop sets them from the link measured at start,
+        before the first cycle; 0: none).
     controller_error : str or None
         Why the controller refused the current cycle (the caller logs it), else None.
     """
@@ -111,6 +112,7 @@ class ControlChain:
         self.lead_s = 0.0
         self.samples = 0
         self.write_delay_s = 0.0
+        self.read_delay_s = 0.0
         self.controller_error: str | None = None
         self._hb_count = 0  # heartbeat steps taken since sampling started (unwrapped)
         self._offset_min = math.inf  # lowest (answer time − sample time on the heartbeat clock) seen
@@ -144,8 +146,20 @@ class ControlChain:
         if bl is None and config.bl_controller == "fuzzy":
             bl = stage_controller(config, "BL")
         # a new config (a new part: new stage positions) starts learning afresh
-        learning = build_learning(config.learning, config.stages, self.profile, config.control.actuators, self.period)
+        learning = build_learning(
+            config.learning, config.stages, self.profile, config.control.actuators, self.period,
+            self.write_delay_s + self.read_delay_s,
+        )
         self.controller = PhasedController(config.control, bl_controller=bl, learning=learning, measured_pressures=True)
+
+    def fit_link(self, period_s: float, write_delay_s: float, read_delay_s: float) -> None:
+        """The loop's period and the link's typical delays, measured at start: rebuild what depends on them.
+
+        Called once, before the first cycle (the loop after its link measurement; the tuner's timeline
+        the same way).
+        """
+        self.write_delay_s, self.read_delay_s = write_delay_s, read_delay_s
+        self.configure(self.config, period_s)
 
     def use_gains(self, stage: str, gains: PidGains) -> None:
         """Give ``stage`` a fresh controller with ``gains`` (the phased controller resets it on entry)."""

@@ -427,15 +427,17 @@ class ControlLoop:
         )
         self.link_timing = timing
         # the estimator predicts to when a command acts: a write's typical delay is part of it
-        self.chain.write_delay_s = timing.write_p50_s if timing.write_s else 0.0
         self.log.info("plc_link_measured", fastest_rate_hz=round(fastest, 3), **timing.summary())
         if lc.rate_hz == "auto":
-            # before the first cycle: nothing has run on the provisional period yet
             self.period = 1.0 / fastest
-            self.chain.configure(self.cfg, self.period)
             self.log.info("loop_rate_chosen", rate_hz=round(fastest, 3))
         else:
             check_rate(lc.rate_hz, timing, **fit, fastest_hz=fastest)
+        # before the first cycle (nothing has run on the provisional period yet): what depends on the
+        # period and the link's delays is built for them; the estimator predicts to when a command acts
+        self.chain.fit_link(
+            self.period, timing.write_p50_s if timing.write_s else 0.0, timing.read_p50_s if timing.read_s else 0.0
+        )
         self._set_watchdog()
         self.log.info("pc_watchdog_requested", watchdog_ms=round(self.hw.watchdog_s * 1e3, 3))
 

@@ -227,6 +227,9 @@ class StrokeLearning:
         Full scale of each stage's actuator (rpm or mA).
     period_s : float
         Loop period (converts ``lead_s`` to cycles).
+    link_delay_s : float
+        The PLC link's share of the delay from a command to the error it causes, added to ``lead_s``:
+        the write's typical delay plus the read's (the sample's age when it arrives); 0 on a fast link.
 
     Attributes
     ----------
@@ -246,6 +249,7 @@ class StrokeLearning:
         gains_per_m_s: dict[str, float],
         limits: dict[str, float],
         period_s: float,
+        link_delay_s: float = 0.0,
     ) -> None:
         self.config = config
         self.tables: dict[str, StageTable] = {}
@@ -254,8 +258,9 @@ class StrokeLearning:
             bin_m = max(abs(plateaus_m_s[s]) * config.bin_s, 1e-6)
             self.tables[s] = StageTable(lo, hi, bin_m, gains_per_m_s[s], config.limit_fraction * limits[s])
         for s, t in self.tables.items():
-            # a command acts on the next sample at the earliest: at least one cycle
-            t.lag = max(1, round(config.lead_s.get(s, 0.016) / period_s))
+            # a command acts on the next sample at the earliest: at least one cycle; over a slow link its
+            # effect is seen a write's delay later, in a sample a read's delay old
+            t.lag = max(1, round((config.lead_s.get(s, 0.016) + link_delay_s) / period_s))
         # delay line of the last commands: their table (None where no learning stage commanded) and bin, in two
         # lists so that a cycle stores, not allocates; long enough for the longest lag, a stage reads the slot
         # its own lag back
@@ -365,7 +370,9 @@ class StrokeLearning:
         self._line = [None] * len(self._line)
 
 
-def build_learning(config, stages, profile, actuators, period_s: float) -> StrokeLearning | None:
+def build_learning(
+    config, stages, profile, actuators, period_s: float, link_delay_s: float = 0.0
+) -> StrokeLearning | None:
     """The :class:`StrokeLearning` of a runtime config, or None when learning is off.
 
     Parameters
@@ -380,6 +387,8 @@ def build_learning(config, stages, profile, actuators, period_s: float) -> Strok
         Feed-forward gains and full scales.
     period_s : float
         Loop period.
+    link_delay_s : float
+        The link's share of the command-to-error delay (:class:`StrokeLearning`).
     """
     from fbpress.runtime.stroke.stages import Stage
 
@@ -396,4 +405,4 @@ def build_learning(config, stages, profile, actuators, period_s: float) -> Strok
     gains = {"FA": pump_gain, "DT": pump_gain, "BL": actuators.valve_ff_mA_per_m_s, "FR": pump_gain}
     limits = {"FA": actuators.pump_max_rpm, "DT": actuators.pump_max_rpm, "BL": actuators.valve_max_mA,
               "FR": actuators.pump_max_rpm}
-    return StrokeLearning(config, ranges, plateaus, gains, limits, period_s)
+    return StrokeLearning(config, ranges, plateaus, gains, limits, period_s, link_delay_s)

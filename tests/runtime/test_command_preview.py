@@ -110,3 +110,23 @@ def test_with_plc_damping_each_block_carries_the_pressure_loops_gain_and_the_pre
     assert all(r[3].damping_rpm_per_bar == pytest.approx(pre, rel=1e-6) for r in preload)
     # YB1's stage and the safe blocks: nothing for the PLC to damp
     assert all(r[3].damping_rpm_per_bar == 0.0 for r in rows if r[0] in (Stage.BL, Stage.IDLE))
+
+
+def test_the_loop_builds_the_learning_for_the_period_and_the_link_it_measured(tmp_path):
+    d = PressConfig().model_dump()
+    d["telemetry"]["data_dir"] = str(tmp_path)
+    d["loop"]["rate_hz"] = "auto"
+    d["learning"]["enabled"] = True
+    cfg = PressConfig.model_validate(d)
+    sim = LockstepSim(seed=0, s7_timing="s7-1200", io_timeout_s=cfg.plc.io_timeout_s)
+    loop = ControlLoop(cfg, sim.link, sim.clock)
+    loop.start()
+    loop.tick()
+    ch, timing = loop.chain, loop.link_timing
+    assert (ch.write_delay_s, ch.read_delay_s) == (timing.write_p50_s, timing.read_p50_s)
+    assert ch.read_delay_s > 0.003 and ch.write_delay_s > 0.003  # an S7-1200's milliseconds
+    tables = ch.controller.learning.tables
+    for stage, t in tables.items():
+        want = round((cfg.learning.lead_s[stage] + ch.write_delay_s + ch.read_delay_s) / loop.period)
+        assert t.lag == max(1, want), stage
+    loop.stop()

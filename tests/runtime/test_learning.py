@@ -138,3 +138,14 @@ def test_summary_says_what_an_operator_needs():
     bl = s["stages"]["BL"]
     assert bl["reference_rms_mm_s"] == pytest.approx(1e3 * first, rel=0.05)  # the plain stroke's (estimate = truth)
     assert bl["rms_mm_s"] < bl["reference_rms_mm_s"] and bl["max_abs"] > 0.0 and not bl["frozen"]
+
+
+@pytest.mark.parametrize(
+    ("period_s", "link_delay_s", "lag"),
+    [(0.002, 0.0, 8), (0.002, 0.0003, 8), (0.013, 0.0, 1), (0.013, 0.0095, 2), (0.001, 0.02, 36)],
+)
+def test_the_error_is_attributed_a_lead_plus_the_links_delay_later_in_whole_cycles(period_s, link_delay_s, lag):
+    # lead_s 16 ms: at 500 Hz on a fast link 8 cycles; at 77 Hz over an S7-1200 (write + read ≈ 9.5 ms) 2
+    c = LearningConfig(enabled=True, stages=["BL"])
+    lrn = StrokeLearning(c, {"BL": (LO, HI)}, {"BL": PLATEAU}, {"BL": K}, {"BL": 10.0 * K}, period_s, link_delay_s)
+    assert lrn.tables["BL"].lag == lag

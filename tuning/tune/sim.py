@@ -77,7 +77,7 @@ class _Candidate:
     def new(cls, config: PressConfig, timeline: LoopTimeline) -> _Candidate:
         """A chain as the loop has it once the link is measured (its period and write delay)."""
         chain = ControlChain(config, period_s=timeline.period_s)
-        chain.write_delay_s = timeline.write_delay_s
+        chain.fit_link(timeline.period_s, timeline.write_delay_s, timeline.read_delay_s)
         return cls(chain, dt=chain.period)
 
     def _fill(self, reading: tuple) -> PressState:

@@ -77,8 +77,8 @@ class LoopTimeline:
     ----------
     period_s : float
         The loop's period (``rate_hz``, or the one ``"auto"`` chose from the measured link).
-    write_delay_s : float
-        The chain's ``write_delay_s`` (the measured write p50; 0 without a link measurement).
+    write_delay_s, read_delay_s : float
+        The chain's ``write_delay_s`` and ``read_delay_s`` (the measured p50s; 0 without a link measurement).
     link : LinkTiming or None
         The start-up measurement.
     start_request, start_answer : float
@@ -108,7 +108,7 @@ class LoopTimeline:
         self._read()
         self._write()
         self.period_s = lc.period_s
-        self.write_delay_s = 0.0
+        self.write_delay_s = self.read_delay_s = 0.0
         self.link: LinkTiming | None = None
         if lc.link_probe_exchanges:
             reads, writes = [], []
@@ -125,6 +125,7 @@ class LoopTimeline:
                 self.link, margin=lc.rate_margin, **fit, max_hz=lc.rate_max_hz, tick_s=config.plc.heartbeat_period_s
             )
             self.write_delay_s = self.link.write_p50_s
+            self.read_delay_s = self.link.read_p50_s
             if lc.rate_hz == "auto":
                 self.period_s = 1.0 / fastest
             else:
