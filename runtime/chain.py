@@ -159,7 +159,10 @@ class ControlChain:
         the same way).
         """
         self.write_delay_s, self.read_delay_s = write_delay_s, read_delay_s
-        self.configure(self.config, period_s)
+        # only when something was built for another period or delay: the loop froze its heap before
+        # connecting, and a rebuild leaves the start-up objects as garbage for the first collection
+        if period_s != self.period or self.config.learning.enabled:
+            self.configure(self.config, period_s)
 
     def use_gains(self, stage: str, gains: PidGains) -> None:
         """Give ``stage`` a fresh controller with ``gains`` (the phased controller resets it on entry)."""

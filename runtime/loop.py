@@ -438,6 +438,10 @@ class ControlLoop:
         self.chain.fit_link(
             self.period, timing.write_p50_s if timing.write_s else 0.0, timing.read_p50_s if timing.read_s else 0.0
         )
+        if self.cfg.loop.gc_freeze:
+            # what fit_link rebuilt (and the garbage it left) joins the frozen start-up heap: no collection
+            # of it at the first landing (gc.freeze moves lists, it does not collect)
+            gc.freeze()
         self._set_watchdog()
         self.log.info("pc_watchdog_requested", watchdog_ms=round(self.hw.watchdog_s * 1e3, 3))
 
