@@ -414,10 +414,9 @@ class ControlChain:
         """How far ahead of the latest sample the command acts [s].
 
         The sample's age when its answer came (how much later than the quickest answer seen, on the
-        heartbeat clock; 0 without it), the write's typical delay, and half a period: the command
-        holds until the next one lands.
+        heartbeat clock; 0 without it), the write's typical delay, and, without a command preview, half a
+        period: the PLC holds that command until the next one lands (with one it ramps it from where it lands).
         """
-        # with a preview the PLC ramps the command from where it lands; without, it holds it a period
         hold = 0.0 if self.config.control.preview != "none" else 0.5 * self.period
         lead = self._sample_age_s(t_answer) + self.write_delay_s + hold
         cap = self.config.estimator.lead_max_s

@@ -15,26 +15,24 @@ from fbpress.runtime.stroke.stages import Stage
 PRESET = Path(__file__).resolve().parents[2] / "config" / "presets" / "s7-1200.toml"
 
 
-def _stroke(tmp_path, preview: str) -> list[tuple]:
-    """One lockstep stroke on the s7-1200 timing: per cycle (stage, target, read heartbeat, age, block)."""
-    # the preview with the gains tuned for it (the s7-1200 preset): the 500 Hz gains with it are a following
-    # error on this timing (motion supervision), and these tests are about the blocks, not the gains
-    base = load_config(PRESET) if preview != "none" else PressConfig()
+def _s7_loop(tmp_path, base: PressConfig, **keys) -> tuple[LockstepSim, ControlLoop]:
+    """A lockstep loop on the s7-1200 timing at rate_hz = "auto", with ``keys`` ("section.key": value) set."""
     d = base.model_dump()
     d["telemetry"]["data_dir"] = str(tmp_path)
     d["loop"]["rate_hz"] = "auto"
-    d["control"]["preview"] = preview
+    for path, value in keys.items():
+        *parents, leaf = path.split(".")
+        node = d
+        for p in parents:
+            node = node[p]
+        node[leaf] = value
     cfg = PressConfig.model_validate(d)
     sim = LockstepSim(seed=0, s7_timing="s7-1200", io_timeout_s=cfg.plc.io_timeout_s)
-    loop = ControlLoop(cfg, sim.link, sim.clock)
-    rows: list[tuple] = []
+    return sim, ControlLoop(cfg, sim.link, sim.clock)
 
-    def observe(lp: ControlLoop) -> None:
-        block = decode_pc_to_plc(bytes(lp.hw._buf_out), PcToPlc())  # what this cycle wrote
-        ch = lp.chain
-        rows.append((lp.machine.stage, ch.target_m_s, lp.hw.state.plc_heartbeat, ch._age_s, ch.write_delay_s, block))
 
-    loop.observer = observe
+def _one_stroke(sim: LockstepSim, loop: ControlLoop, rows: list) -> None:
+    """Arm, start one stroke, run it to its landing (``rows``: what the observer collects, a bound)."""
     sim.set_inputs(cycle_start=False)
     loop.start()
     for _ in range(5):
@@ -44,6 +42,23 @@ def _stroke(tmp_path, preview: str) -> list[tuple]:
         loop.tick()
     loop.stop()
     assert loop.stats.strokes == 1 and not loop.stats.faults
+
+
+def _stroke(tmp_path, preview: str) -> list[tuple]:
+    """One lockstep stroke on the s7-1200 timing: per cycle (stage, target, read heartbeat, age, block)."""
+    # the preview with the gains tuned for it (the s7-1200 preset): the 500 Hz gains with it are a following
+    # error on this timing (motion supervision), and these tests are about the blocks, not the gains
+    base = load_config(PRESET) if preview != "none" else PressConfig()
+    sim, loop = _s7_loop(tmp_path, base, **{"control.preview": preview})
+    rows: list[tuple] = []
+
+    def observe(lp: ControlLoop) -> None:
+        block = decode_pc_to_plc(bytes(lp.hw._buf_out), PcToPlc())  # what this cycle wrote
+        ch = lp.chain
+        rows.append((lp.machine.stage, ch.target_m_s, lp.hw.state.plc_heartbeat, ch._age_s, ch.write_delay_s, block))
+
+    loop.observer = observe
+    _one_stroke(sim, loop, rows)
     return rows, loop
 
 
@@ -77,28 +92,15 @@ def test_without_the_preview_every_block_holds(tmp_path):
 
 
 def test_with_plc_damping_each_block_carries_the_pressure_loops_gain_and_the_pressure_it_used(tmp_path):
-    d = PressConfig().model_dump()
-    d["telemetry"]["data_dir"] = str(tmp_path)
-    d["loop"]["rate_hz"] = "auto"
-    d["control"]["preview"] = "feedforward"
-    d["control"]["pressure_feedback"]["plc_damping"] = True
-    cfg = PressConfig.model_validate(d)
-    sim = LockstepSim(seed=0, s7_timing="s7-1200", io_timeout_s=cfg.plc.io_timeout_s)
-    loop = ControlLoop(cfg, sim.link, sim.clock)
+    keys = {"control.preview": "feedforward", "control.pressure_feedback.plc_damping": True}
+    sim, loop = _s7_loop(tmp_path, PressConfig(), **keys)
+    cfg = loop.cfg
     rows: list[tuple] = []
     loop.observer = lambda lp: rows.append((
         lp.machine.stage, lp.controller.preloading, lp.hw.state.fast_pressure_Pa,
         decode_pc_to_plc(bytes(lp.hw._buf_out), PcToPlc()),
     ))
-    sim.set_inputs(cycle_start=False)
-    loop.start()
-    for _ in range(5):
-        loop.tick()
-    sim.set_inputs(cycle_start=True)
-    while loop.stats.strokes < 1 and len(rows) < 2000:
-        loop.tick()
-    loop.stop()
-    assert loop.stats.strokes == 1 and not loop.stats.faults
+    _one_stroke(sim, loop, rows)
     fb = cfg.control.pressure_feedback.gain_rpm_per_Pa * 1e5
     pre = cfg.control.preload.gain_rpm_per_Pa * 1e5
     speed_loop = [r for r in rows if r[0] in (Stage.FA, Stage.DT, Stage.FR) and not r[1]]
@@ -113,13 +115,8 @@ def test_with_plc_damping_each_block_carries_the_pressure_loops_gain_and_the_pre
 
 
 def test_the_loop_builds_the_learning_for_the_period_and_the_link_it_measured(tmp_path):
-    d = PressConfig().model_dump()
-    d["telemetry"]["data_dir"] = str(tmp_path)
-    d["loop"]["rate_hz"] = "auto"
-    d["learning"]["enabled"] = True
-    cfg = PressConfig.model_validate(d)
-    sim = LockstepSim(seed=0, s7_timing="s7-1200", io_timeout_s=cfg.plc.io_timeout_s)
-    loop = ControlLoop(cfg, sim.link, sim.clock)
+    _, loop = _s7_loop(tmp_path, PressConfig(), **{"learning.enabled": True})
+    cfg = loop.cfg
     loop.start()
     loop.tick()
     ch, timing = loop.chain, loop.link_timing
