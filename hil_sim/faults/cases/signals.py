@@ -209,6 +209,15 @@ def _signal_realtime(ctx: Ctx, sig: int) -> Outcome:
         if up is None:
             out.errors.append("the restarted service did not come up within 30 s")
             return out
+        if cfg.loop.link_probe_exchanges:
+            # its first blocks are the link measurement's safe blocks (on an S7-1200's timing ≈ 1 s of them):
+            # what it says of the PLC comes with its first cycle, after the measurement
+            deadline = time.monotonic() + 30.0
+            while not any(e.get("event") == "plc_link_measured" for e in svc2.events()):
+                if time.monotonic() > deadline:
+                    out.errors.append("the restarted service did not measure the link within 30 s")
+                    return out
+                time.sleep(0.05)
         time.sleep(ctx.hold_s)
         window = mon.since(up.t)
         out.resumed = out.resumed or any(
