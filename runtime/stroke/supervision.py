@@ -125,13 +125,11 @@ class Supervisor:
         x = s.position_m
         if not math.isfinite(x):
             return FaultCode.POSITION_NAN
-        if x < c.position_min_m or x > c.position_max_m:
-            return FaultCode.POSITION_RANGE
         for p in (s.main_pressure_Pa, s.fast_pressure_Pa, s.supply_pressure_Pa):
             if not (c.pressure_min_Pa <= p <= c.pressure_max_Pa):  # also catches NaN
                 return FaultCode.PRESSURE_RANGE
         if self._hb_same == 0 or x != self._last_pos:  # a new sample (a repeated one was judged when it came)
-            code = self.check_sample(x, dt, target_m_s)
+            code = self.check_sample(x, dt, target_m_s)  # range, step, stuck
             if code:
                 return code
         if not math.isfinite(speed_m_s) or abs(speed_m_s) > c.max_speed_m_s:
