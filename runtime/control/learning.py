@@ -62,7 +62,8 @@ class LearningConfig(BaseModel):
     lead_s: dict[StageName, float] = Field(
         default_factory=lambda: {"FA": 0.016, "DT": 0.016, "BL": 0.016, "FR": 0.028},
         description="per stage: the error seen this long after a command is attributed to the command's bin [s] "
-        "(the loop's delay: actuator and estimator lag; FR's includes the fast oil column's ≈ 10 Hz); 0..0.1",
+        "(the loop's delay: actuator and estimator lag; FR's includes the fast oil column's ≈ 10 Hz); 0..0.1; the "
+        "PLC link's write and read delays, measured at start, are added",
     )
     q_bins: dict[StageName, int] = Field(
         default_factory=lambda: {"FA": 3, "DT": 3, "BL": 3, "FR": 2},

@@ -124,23 +124,22 @@ class PopulationPlc:
             ``(P,)`` the position sensor's reading at the scan [m] (None: no tool-zone cap).
         preview : tuple of numpy.ndarray, optional
             The command preview and the PLC-side damping, ``(pump_rpm_per_s, valve_mA_per_s,
-            preview_start_hb, preview_s[, damping_rpm_per_Pa, damping_ref_Pa])``, each ``(P,)``; played as
-            :meth:`fbpress.hil_sim.plc.SoftPlc.scan` plays them (None: none).
+            preview_start_hb, preview_s, damping_rpm_per_Pa, damping_ref_Pa)``, each ``(P,)``; played as
+            :meth:`fbpress.hil_sim.plc.SoftPlc.scan` plays them (None: none, and ``p_f`` is not needed).
         heartbeat : int
             The PLC heartbeat of this scan (the preview counts ticks on it).
         p_f : numpy.ndarray, optional
-            ``(P,)`` the fast-pressure sensor's reading at the scan [Pa] (the damping's input).
+            ``(P,)`` the fast-pressure sensor's reading at the scan [Pa] (the damping's input; with ``preview``).
         """
         cfg = self.config
         pump = pump_rpm.astype(np.float32).astype(np.float64)
         valve = valve_mA.astype(np.float32).astype(np.float64)
         if preview is not None:
-            rpm_s, ma_s, start, preview_s = preview[:4]
-            if len(preview) > 4 and p_f is not None:
-                # as the PLC does it, in its units: REAL rpm/bar × (bar − REAL bar)
-                k = (preview[4] * _BAR).astype(np.float32).astype(np.float64)
-                ref = (preview[5] / _BAR).astype(np.float32).astype(np.float64)
-                pump = pump - k * (p_f / _BAR - ref)
+            rpm_s, ma_s, start, preview_s, damp, damp_ref = preview
+            # the damping as the PLC does it, in its units: REAL rpm/bar × (bar − REAL bar)
+            k = (damp * _BAR).astype(np.float32).astype(np.float64)
+            ref = (damp_ref / _BAR).astype(np.float32).astype(np.float64)
+            pump = pump - k * (p_f / _BAR - ref)
             # as in pc_to_plc: REAL rates, whole ms of preview, heartbeat ticks since the start (DINT wrap)
             ms = np.floor(preview_s * 1e3 + 1e-9)
             ticks = ((heartbeat - start.astype(np.int64) + 0x80000000) & 0xFFFFFFFF) - 0x80000000
