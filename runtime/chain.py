@@ -305,9 +305,9 @@ class ControlChain:
                 self.controller_error = str(exc)
             else:
                 cmd.pump_rpm, cmd.valve_mA = out.pump_rpm, out.valve_mA
-                self._preview(stage, st, pos, t_cmd, target_cmd, cmd)
                 cmd.damping_rpm_per_Pa = self.controller.damping_rpm_per_Pa
                 cmd.damping_ref_Pa = self.controller.damping_ref_Pa
+                self._preview(stage, st, pos, t_cmd, target_cmd, cmd)
                 cmd.k_fa, cmd.k_dt, cmd.k_bl, cmd.k_fr = k_s(stage)
                 cmd.controller_active = True
                 cmd.fault_code = 0
@@ -336,6 +336,15 @@ class ControlChain:
         cs = control_stage(stage)
         ff = self.controller.feedforward_for
         rate = (ff(cs, target + accel * h) - ff(cs, target)) / h
+        gain = cmd.damping_rpm_per_Pa
+        if gain > 0.0 and cs is not Stage.BL:
+            # the PLC damps the fast pressure's change since the sample; the pressure the profile needs
+            # (the load model) changes too over the block's life: regulate about its course, not its start
+            T = self.period
+            v1 = self.profile.target(stage, pos + self.speed_m_s * T, t_ramp + T)
+            a1 = (self.profile.target(stage, pos + self.speed_m_s * (T + h), t_ramp + T + h) - v1) / h
+            load = self.controller.load_pressure_Pa
+            rate += gain * (load(v1, a1) - load(target, accel)) / T
         rate = rate if math.isfinite(rate) else 0.0
         if cs is Stage.BL:
             cmd.pump_rpm_per_s, cmd.valve_mA_per_s = 0.0, rate

@@ -402,6 +402,7 @@ class PhasedController:
         "_pre_gain",
         "_pre_on",
         "_pre_p",
+        "_pump_pids",
         "_rpm_per_m3_s",
         "_stage",
         "_supply",
@@ -428,11 +429,13 @@ class PhasedController:
     ) -> None:
         self.config = config
         self.learning = learning
+        # the pump's stages are PIDs (a stage change on the pump carries the integral over)
+        self._pump_pids: dict[Stage, Pid] = {s: Pid(getattr(config, s.name)) for s in (Stage.FA, Stage.DT, Stage.FR)}
         self.controllers: dict[Stage, StageController] = {
-            Stage.FA: Pid(config.FA),
-            Stage.DT: Pid(config.DT),
+            Stage.FA: self._pump_pids[Stage.FA],
+            Stage.DT: self._pump_pids[Stage.DT],
             Stage.BL: bl_controller if bl_controller is not None else Pid(config.BL),
-            Stage.FR: Pid(config.FR),
+            Stage.FR: self._pump_pids[Stage.FR],
         }
         a = config.actuators
         self._a_f = a.fast_cylinder_area_m2
@@ -515,6 +518,14 @@ class PhasedController:
         if stage is Stage.BL:
             return self._valve_bias + self._valve_gain * target_m_s
         return self._rpm_per_m3_s * (self._a_f * target_m_s + self._leak)
+
+    def load_pressure_Pa(self, target_m_s: float, accel_m_s2: float) -> float:  # noqa: N802 - unit suffix
+        """The fast-pressure feedback's load model for a motion [Pa] (0 without the feedback or its load model).
+
+        The PLC-side damping regulates about this pressure's course: the command preview adds its rate
+        times the damping gain, so the PLC does not brake the pressure a ramp needs.
+        """
+        return self._fb.model_Pa(target_m_s, accel_m_s2) if self._fb is not None else 0.0
 
     @staticmethod
     def _pressure(state: PressureState | None, name: str) -> float:
@@ -666,6 +677,7 @@ class PhasedController:
     def _pump_cycle(self, stage, ctl, target, speed, dt, ff, p_f, entering, same_actuator) -> float:
         fb = self._fb
         u_last = self.outputs.pump_rpm
+        prev_stage = self._stage
         reversal = same_actuator and (stage is Stage.FR) != (self._stage is Stage.FR)
         if entering:
             if same_actuator:
@@ -696,17 +708,24 @@ class PhasedController:
                     self.damping_rpm_per_Pa = self._pre_gain
                     self.damping_ref_Pa = p_f
                 return n
-            # the ramp has started: hand the pump over to the speed loop without a bump
+            # the ramp has started: the speed loop takes over from the pre-load's command, keeping what it
+            # held above the feed-forward of the slide's speed as its integral; the ramp's feed-forward and
+            # the P action act in this very cycle (output = last command at the target would hold the
+            # pump for a whole period of the ramp: 13 ms at 77 Hz)
             self.preloading = False
             if fb is not None:
                 fb.prime(p_f, target)
             pr = fb.update(p_f, target, dt) if fb is not None else 0.0
-            ctl.reset(u_last - ff - pr, target, speed)
+            ctl.reset(u_last - self.feedforward_for(stage, speed) - pr, speed, speed)
         else:
             pr = fb.update(p_f, target, dt) if fb is not None else 0.0
             if entering:
                 if same_actuator and not reversal:
-                    ctl.reset(u_last - ff - pr, target, speed)
+                    # the pump goes on from one stage's PID to the next (FA → DT): the integral (the
+                    # feed-forward's bias) carries over, the P and D action are the new stage's on its own
+                    # error; the last output also held the old stage's P action on the end of its ramp,
+                    # which as the new integral would stay until the new Ki winds it off
+                    ctl.reset(self._pump_pids[prev_stage].i_term, speed, speed)
                 else:
                     # from rest, an actuator change, or a reversal of the pump (DT → FR on a slug): the
                     # last command drove the other way, nothing of it is carried over

@@ -209,6 +209,10 @@ class PressureFeedback:
     def _friction_Pa(self, v: float) -> float:  # noqa: N802 - unit suffix
         return v * (self._c_over_a + self._k_over_a * abs(v)) if self._model else 0.0
 
+    def model_Pa(self, target_m_s: float, accel_m_s2: float) -> float:  # noqa: N802 - unit suffix
+        """The load model's pressure for a motion, ``(m·a + c_v·v + k_pf·v·|v|)/A_f`` [Pa] (0 without it)."""
+        return self._m_over_a * accel_m_s2 + self._friction_Pa(target_m_s) if self._model else 0.0
+
     def prime(self, reference_Pa: float, target_m_s: float) -> None:
         """Restart so that the fast pressure is regulated towards ``reference_Pa`` at the current target.
 
@@ -238,7 +242,7 @@ class PressureFeedback:
         tf = self._a_tf
         a = (tf * self._a + dt * a_raw) / (tf + dt)
         self._a = a
-        load = self._m_over_a * a + self._friction_Pa(target_m_s) if self._model else 0.0
+        load = self.model_Pa(target_m_s, a)
         comp = self._comp * (load - self.load_Pa) / dt
         self.load_Pa = load
         p = pressure_Pa - load

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -65,22 +66,41 @@ def _stroke(tmp_path, preview: str) -> list[tuple]:
 def test_in_a_ramp_the_block_carries_the_feedforwards_rate_from_where_it_lands(tmp_path):
     rows, loop = _stroke(tmp_path, "feedforward")
     ctl, cfg = loop.controller, loop.cfg
+    assert cfg.control.pressure_feedback.plc_damping  # the preset: the PLC damps, below
     tick = cfg.plc.heartbeat_period_s
+    a = cfg.control.actuators
+    accel = cfg.profile.fa_accel_m_s2
     # FA's ramp at its constant acceleration: the pump feed-forward moves at (d ff / d v) × fa_accel
-    rate = (ctl.feedforward_for(Stage.FA, 1.0) - ctl.feedforward_for(Stage.FA, 0.0)) * cfg.profile.fa_accel_m_s2
+    rate = (ctl.feedforward_for(Stage.FA, 1.0) - ctl.feedforward_for(Stage.FA, 0.0)) * accel
+    gain = cfg.control.pressure_feedback.gain_rpm_per_Pa
+
+    def load_rate(v: float) -> float:  # d/dt of the load model (c_v·v + k_pf·v²)/A_f at constant acceleration
+        return (a.viscous_friction_N_s_per_m + 2.0 * a.prefill_drag_N_s2_per_m2 * v) * accel / a.fast_cylinder_area_m2
+
     fa = [r for r in rows if r[0] is Stage.FA]
     first_plateau = next(i for i, r in enumerate(fa) if abs(r[1] - cfg.profile.fa_speed_m_s) < 1e-9)
     mid = [r for r in fa[:first_plateau] if 0.04 < r[1] < 0.11]  # the ramp up, not the deceleration
     assert len(mid) >= 3
-    for _, _, hb, age, write_delay, block in mid:
-        assert block.pump_rpm_per_s == pytest.approx(rate, rel=1e-3)
+    for _, target, hb, age, write_delay, block in mid:
+        # the PLC damps the fast pressure's change since the sample; the pressure the motion needs rises
+        # with the friction along the ramp: the block adds gain × that rate, so the PLC regulates about
+        # the pressure's course instead of braking the ramp (the command is for a target a lead ahead
+        # of the recorded one, at most lead_max_s of the ramp)
+        extra = block.pump_rpm_per_s - rate
+        lo, hi = gain * load_rate(target), gain * load_rate(target + accel * cfg.estimator.lead_max_s)
+        assert lo * 0.99 <= extra <= hi * 1.01
+        assert extra > 0.05 * rate  # not negligible beside the feed-forward's own rate
         assert block.valve_mA_per_s == 0.0
         assert block.preview_ms == round(cfg.control.preview_max_s * 1e3)
         assert block.preview_start_hb == hb + round((age + write_delay) / tick)
         assert write_delay > 0.0  # measured at start on the S7-1200's timing
-    # on the plateau the feed-forward stands still: no ramp
+    # on the plateau the feed-forward and the load stand still: no ramp — but for the plateau's last
+    # blocks, whose command (a lead ahead) and load rate (a period further) already see the deceleration
     plateau = [r for r in rows if r[0] is Stage.FA and abs(r[1] - cfg.profile.fa_speed_m_s) < 1e-9]
-    assert plateau and all(abs(r[5].pump_rpm_per_s) < 1e-6 * abs(rate) for r in plateau)
+    ahead = math.ceil((cfg.estimator.lead_max_s + loop.chain.period) / loop.chain.period)
+    assert len(plateau) > ahead + 3
+    assert all(abs(r[5].pump_rpm_per_s) < 1e-6 * abs(rate) for r in plateau[:-ahead])
+    assert plateau[-1][5].pump_rpm_per_s < -0.1 * rate  # the deceleration's ramp down, seen ahead
     # outside a motion stage the block is safe: no preview
     idle = [r for r in rows if r[0] is Stage.IDLE]
     assert idle and all(r[5].preview_ms == 0 and r[5].pump_rpm_per_s == 0.0 for r in idle)

@@ -63,17 +63,21 @@ def test_first_command_after_a_start_is_slew_limited_around_the_feedforward():
     assert out.pump_rpm == pytest.approx(ctl.feedforward_for(Stage.FA, 0.05) + 50_000.0 * DT)
 
 
-def test_same_actuator_switches_keep_the_pump_command_continuous_unless_it_reverses():
+def test_same_actuator_switches_carry_the_integral_over_unless_the_pump_reverses():
     ctl = PhasedController(PhasedPidConfig())
-    # FA with a persistent error so the integral and the derivative state are far from zero
+    # FA with a persistent error so the integral and the P and D action are far from zero
     last = run(ctl, Stage.FA, 0.15, [0.10 + 0.0001 * k for k in range(200)])
-    # FA -> DT with a different target and speed: the first DT command equals the last FA command
+    fa = ctl.controllers[Stage.FA]
+    integral, held = fa.i_term, fa.p_term + fa.d_term
+    assert abs(held) > 50.0  # FA's last command holds a large P and D action (≈ 75 rpm)
+    # FA -> DT with a different target and speed: DT starts from FA's integral with its own P action on
+    # its own error; FA's P and D action (on the end of FA's ramp) are not carried into DT
     out = ctl.update(Stage.DT, 0.02, 0.03, DT)
-    assert out.pump_rpm == pytest.approx(last[0], abs=1e-9)
+    kp_dt = ctl.controllers[Stage.DT].gains[0]
+    expected = integral + ctl.feedforward_for(Stage.DT, 0.02) + kp_dt * (0.02 - 0.03)
+    assert out.pump_rpm == pytest.approx(expected, abs=1e-6)
+    assert out.pump_rpm != pytest.approx(last[0], abs=1.0)
     assert out.valve_mA == 0.0
-    # and DT's own feedback acts from then on (the speed error is -10 mm/s: the pump slows down)
-    nxt = ctl.update(Stage.DT, 0.02, 0.03, DT)
-    assert nxt.pump_rpm < last[0]
     # DT -> FR (slug: back to BDC) reverses the pump: it is not continued but restarted as after an
     # actuator change (the premise of continuity changed: the DT command drove the slide onto the slug)
     last = run(ctl, Stage.DT, 0.02, [0.015] * 50)

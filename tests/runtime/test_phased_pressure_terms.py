@@ -151,7 +151,7 @@ def test_without_a_state_interface_the_controller_is_the_plain_phased_pid():
         assert (a.pump_rpm, a.valve_mA) == (b.pump_rpm, b.valve_mA)
 
 
-def test_fa_from_rest_preloads_up_to_break_away_then_hands_over_without_a_bump():
+def test_fa_from_rest_preloads_up_to_break_away_then_hands_the_ramp_to_the_speed_loop():
     st = State(fast_pressure_Pa=0.0)
     cfg = PhasedPidConfig()
     ctl = PhasedController(cfg, measured_pressures=True)
@@ -167,10 +167,16 @@ def test_fa_from_rest_preloads_up_to_break_away_then_hands_over_without_a_bump()
     for _ in range(100):
         u = ctl.update(Stage.FA, 0.0, 0.0, DT, state=st).pump_rpm
     assert u == pytest.approx(cfg.preload.gain_rpm_per_Pa * 1e5)
-    # the ramp starts (target > 0): speed loop from the pre-load command, no jump
-    u2 = ctl.update(Stage.FA, 0.001, 0.003, DT, state=st).pump_rpm
+    # the ramp starts (target > 0): the speed loop keeps what the pre-load held above the feed-forward
+    # of the slide's speed, and the ramp's feed-forward and the P action act at once (a target that
+    # leads the slide, as the command for when it acts does)
+    ff = ctl.feedforward_for
+    kp = ctl.controllers[Stage.FA].gains[0]
+    u2 = ctl.update(Stage.FA, 0.006, 0.004, DT, state=st).pump_rpm
     assert not ctl.preloading
-    assert u2 == pytest.approx(u, abs=1e-9)  # the first speed-loop command is the last pre-load command
+    expected = u + ff(Stage.FA, 0.006) - ff(Stage.FA, 0.004) + kp * (0.006 - 0.004)
+    assert u2 == pytest.approx(expected, abs=1e-6)
+    assert u2 > u + 10.0  # not held at the pre-load's last command for a cycle
 
 
 def test_preload_is_skipped_when_disabled_or_fa_is_entered_moving():
