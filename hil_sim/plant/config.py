@@ -223,7 +223,10 @@ class SourceConfig(_Section):
     )
     min_switch_interval_s: float = Field(0.020, ge=0.0, description="stage switches at least this far apart, s")
     charge_pump_flow_m3_s: float = Field(
-        60 * L_PER_MIN, ge=0.0, description="charging pumps P3/P4 refill stages (highest first) to charge, m³/s (added)"
+        150 * L_PER_MIN,
+        ge=0.0,
+        description="charging pumps P3/P4 refill stages (highest first) to charge, m³/s (added; sized so that "
+        "back-to-back strokes, ≈ 5.5 l from the source every 2.6 s, do not drain it)",
     )
 
     @field_validator("precharge_Pa")

@@ -111,3 +111,24 @@ def test_a_bad_part_file_is_refused_naming_the_file(tmp_path):
     bad.write_text("[part]\nthickness_mm = 3\n")
     with pytest.raises(PlantConfigError, match=r"bad\.toml"):
         LockstepSim(scenario=f"part:file={bad}")
+
+
+def test_back_to_back_strokes_do_not_drain_the_accumulator_source():
+    # the charging pumps must give back what a stroke takes (≈ 5.5 l), else a long run blanks on an empty
+    # source: the stages' gas volume at each stroke's start must not keep growing
+    sim = LockstepSim(seed=0)
+    sim.link.connect()
+    st = OpenLoopStroker(sim.link)
+
+    def gas_l() -> float:
+        return 1e3 * sum(float(sim.plant.state(f"vg{k}")[0]) for k in range(1, 6))
+
+    starts = []
+    while st.strokes < 4 and sim.t < 16.0:
+        st.cycle(sim.t)
+        if st.strokes == len(starts):
+            starts.append(gas_l())
+        sim.clock.sleep_until(sim.t + PERIOD)
+    assert st.strokes == 4
+    # after the first stroke settles the charge, each stroke returns to the same charge (60 l/min: +2.9 l)
+    assert max(starts[2:]) - starts[1] < 0.3
