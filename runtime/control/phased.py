@@ -384,7 +384,9 @@ class PhasedController:
         True while FA pre-loads the fast cylinders (its target still 0).
     damping_rpm_per_Pa, damping_ref_Pa : float
         PLC-side damping (``pressure_feedback.plc_damping``): the gain the PLC applies to the fast
-        pressure's change since ``damping_ref_Pa``, the pressure this cycle's feedback used (gain 0: none).
+        pressure's change since ``damping_ref_Pa``, the pressure this cycle's feedback used (gain 0: none):
+        the speed loop's pressure feedback in FA/DT/FR, the pre-load's and the pump hold's pressure loops
+        while they run unclamped.
     pressure_terms_active : bool
         Whether the controller was built with ``measured_pressures`` (the pressure terms can act).
     """
@@ -651,7 +653,12 @@ class PhasedController:
                 u = self._supply.apply(u, self.config.BL.output_max, dt)
             self.pressure_rpm = 0.0
             out.valve_mA = u
-            out.pump_rpm = self._hold.update(target_m_s, p_f, dt) if self._hold is not None else 0.0
+            hold = self._hold
+            out.pump_rpm = hold.update(target_m_s, p_f, dt) if hold is not None else 0.0
+            if hold is not None and self._plc_damping and not hold.limited:
+                # the PLC runs the hold's pressure trim on at its own rate: −K × (p_f(now) − p_f(sample))
+                self.damping_rpm_per_Pa = hold.gain_rpm_per_Pa
+                self.damping_ref_Pa = p_f
         # committed only once the controller has produced a value
         self._stage = stage
         self.feedforward = ff

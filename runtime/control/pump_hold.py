@@ -72,9 +72,16 @@ class PumpHold:
         Pump speed per unit of slide speed, ``60·A_f/D_p`` [rpm·s/m].
     max_rpm, slew_rpm_s : float
         P1's speed and slew limits.
+
+    Attributes
+    ----------
+    rpm : float
+        The last command.
+    limited : bool
+        The last command was cut by the speed or slew limit (the PLC then must not run the trim on).
     """
 
-    __slots__ = ("_carry", "_gain", "_hold", "_k_v", "_max", "_slew", "config", "elapsed_s", "rpm")
+    __slots__ = ("_carry", "_gain", "_hold", "_k_v", "_max", "_slew", "config", "elapsed_s", "limited", "rpm")
 
     def __init__(
         self,
@@ -94,6 +101,12 @@ class PumpHold:
         self._slew = slew_rpm_s
         self.rpm = 0.0
         self.elapsed_s = 0.0
+        self.limited = False
+
+    @property
+    def gain_rpm_per_Pa(self) -> float:  # noqa: N802 - unit suffix
+        """The pressure trim's gain K [rpm/Pa]."""
+        return self._gain
 
     def reset(self, rpm: float) -> None:
         """BL entry: continue from the pump's last command ``rpm`` (the slew limit starts there)."""
@@ -131,9 +144,10 @@ class PumpHold:
 
     def update(self, target_m_s: float, fast_Pa: float, dt: float) -> float:
         """One cycle: the pump command [rpm] (inputs checked by the caller; :meth:`check_build` first)."""
-        n = self._k_v * target_m_s + self._gain * (self._hold - fast_Pa)
+        raw = self._k_v * target_m_s + self._gain * (self._hold - fast_Pa)
         step = self._slew * dt
         last = self.rpm
-        n = min(max(n, last - step, -self._max), last + step, self._max)
+        n = min(max(raw, last - step, -self._max), last + step, self._max)
+        self.limited = n != raw
         self.rpm = n
         return n

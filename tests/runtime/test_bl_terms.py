@@ -280,3 +280,24 @@ def test_phased_runs_the_pump_in_bl_only_with_the_hold_and_checks_the_release():
     with pytest.raises(ControlFaultError):
         on.update(Stage.FR, -0.001, 0.010, DT, state=state)
     off.update(Stage.FR, -0.001, 0.010, DT, state=state)  # the paper's allocation does not check
+
+
+def test_with_plc_damping_the_hold_hands_its_pressure_trim_to_the_plc_unless_limited():
+    # the PLC then runs n − K·(p_f(now) − p_f(sample)) = n_ff + K·(p_hold − p_f(now)) every millisecond
+    state = State(fast_pressure_Pa=66e5)
+    cfg = PhasedPidConfig(pump_hold={"enabled": True}, pressure_feedback={"plc_damping": True})
+    ctl = PhasedController(cfg, measured_pressures=True)
+    ctl.update(Stage.DT, 0.020, 0.020, DT, state=state)
+    for _ in range(50):  # past the slew limit's run-in: the trim is unclamped
+        ctl.update(Stage.BL, 0.010, 0.010, DT, state=state)
+    assert ctl.damping_rpm_per_Pa == cfg.pump_hold.gain_rpm_per_Pa
+    assert ctl.damping_ref_Pa == 66e5
+    # a command cut by the slew limit: the PLC must not add a correction the PC could not make
+    state.fast_pressure_Pa = 0.0  # asks for +K × 68 bar at once, far beyond one cycle's slew
+    ctl.update(Stage.BL, 0.010, 0.010, DT, state=state)
+    assert ctl.damping_rpm_per_Pa == 0.0
+    # without plc_damping, nothing goes to the PLC
+    plain = PhasedController(PhasedPidConfig(pump_hold={"enabled": True}), measured_pressures=True)
+    plain.update(Stage.DT, 0.020, 0.020, DT, state=state)
+    plain.update(Stage.BL, 0.010, 0.010, DT, state=state)
+    assert plain.damping_rpm_per_Pa == 0.0
