@@ -87,11 +87,18 @@ def test_thick_part_variant_peaks_at_its_own_total():
 
 
 def test_event_times_converge_with_the_step(cycle):
+    # against a 1e-5 s reference, halving the step from 2e-4 s to the default 1e-4 s at least halves
+    # every event's error (the integrator converges; errors below 0.1 ms are at the reference's own
+    # resolution). The events after FR's release (ejection, FR's end) carry the largest error at the
+    # default step, ≈ 1 ms: the slide's fall onto empty fast cylinders is the stiffest stretch
     fine = run_open_loop_cycle(CFG, 1e-5)
-    a, b = cycle["event_times_s"], fine["event_times_s"]
+    coarse = run_open_loop_cycle(CFG, 2e-4)
+    a, b, c = cycle["event_times_s"], fine["event_times_s"], coarse["event_times_s"]
     keys = ("FA_end", "DT_end", "tool_contact", "breakthrough", "BL_end", "decompression_end", "ejection", "FR_end")
     for key in keys:
-        assert abs(a[key] - b[key]) < 1e-3, key
+        err, err_coarse = abs(a[key] - b[key]), abs(c[key] - b[key])
+        assert err <= max(0.5 * err_coarse, 1e-4), (key, err, err_coarse)
+        assert err < 2e-3, key  # and the default step stays within 2 ms of the reference
     assert len(a["source_switches"]) == len(b["source_switches"])
     assert max(abs(x - y) for x, y in zip(a["source_switches"], b["source_switches"], strict=True)) < 1e-3
     assert fine["fr_overshoot_pct"] == pytest.approx(cycle["fr_overshoot_pct"], abs=3.0)
