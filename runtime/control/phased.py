@@ -723,7 +723,10 @@ class PhasedController:
             if fb is not None:
                 fb.prime(p_f, target)
             pr = fb.update(p_f, target, dt) if fb is not None else 0.0
-            ctl.reset(u_last - self.feedforward_for(stage, speed) - pr, speed, speed)
+            # (the slide's speed taken within 0 … target: an estimate still settling after a restart must
+            # not become a bias that holds the pump down for the whole stroke)
+            v_lift = min(max(speed, 0.0), target)
+            ctl.reset(u_last - self.feedforward_for(stage, v_lift) - pr, speed, speed)
         else:
             pr = fb.update(p_f, target, dt) if fb is not None else 0.0
             if entering:
