@@ -685,7 +685,7 @@ class PhasedController:
         fb = self._fb
         u_last = self.outputs.pump_rpm
         prev_stage = self._stage
-        reversal = same_actuator and (stage is Stage.FR) != (self._stage is Stage.FR)
+        reversal = same_actuator and (stage is Stage.FR) != (prev_stage is Stage.FR)
         if entering:
             if same_actuator:
                 # continue from the last pump command (a reversal restarts the PID, below); the pressure
