@@ -6,6 +6,7 @@ import itertools
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -86,14 +87,15 @@ def test_no_pulse_while_the_runtime_is_not_idle_or_the_pc_is_not_alive():
 
 @pytest.mark.realtime
 def test_fbpress_run_records_n_strokes_against_sim_serve_auto_cycle(tmp_path, soft_plc_factory):
-    from fbpress.hil_sim.faults.matrix import realtime_defaults
     from fbpress.hil_sim.faults.rig import rig_config
     from fbpress.hil_sim.faults.service import as_production_service, write_service_config
+    from fbpress.runtime.config import load_config
 
-    host, port, proc = soft_plc_factory("--auto-cycle", "--pause", "0.3", "--watchdog", "0.5")
-    # the real-time rig's settings (the fault matrix's): the machine is shared, and a loaded host's late
-    # cycles or a stalled soft-PLC must not end the strokes in a fault the test is not about
-    cfg = realtime_defaults(rig_config(None, tmp_path / "data", host=host, port=port))
+    # as on the press: the soft-PLC answers as an S7-1200 does and the service runs the preset made for
+    # that link, with its own supervision (the loop measures the link and picks its rate)
+    host, port, proc = soft_plc_factory("--auto-cycle", "--pause", "0.3", "--watchdog", "0.5", "--s7-timing", "s7-1200")
+    preset = load_config(Path(__file__).parents[2] / "config" / "presets" / "s7-1200.toml")
+    cfg = rig_config(preset, tmp_path / "data", host=host, port=port)
     cfg = as_production_service(cfg)  # SCHED_FIFO where allowed, as systemd runs it
     conf = write_service_config(cfg, tmp_path / "press.toml")
     r = subprocess.run(
@@ -110,5 +112,6 @@ def test_fbpress_run_records_n_strokes_against_sim_serve_auto_cycle(tmp_path, so
         assert set(_stage_runs(data["stage"])) >= {Stage.FA, Stage.DT, Stage.BL, Stage.FR}
         assert (data["fault_code"] == 0).all()
     status = proc.status()
+    assert status["s7_timing"] == "s7-1200" and status["server"]["timed"] > 0  # answered on the preset's timing
     assert status["auto_cycle"]["pulses"] >= 2
     json.dumps(status)
