@@ -22,11 +22,15 @@ from fbpress.runtime.plc.s7link import S7Link
 from fbpress.runtime.stroke.stages import Stage
 
 pytestmark = pytest.mark.realtime
+S7_1200 = ("--s7-timing", "s7-1200")
 
 
 def _loop(host, port, tmp_path) -> ControlLoop:
     d = PressConfig().model_dump()
-    d["plc"].update(host=host, port=port, reconnect_initial_s=0.05, reconnect_max_s=0.2)
+    # the soft-PLC answers on S7-1200 timing (S7_1200 below): the loop runs at the rate the link carries,
+    # with the s7-1200 preset's I/O time-out (its modelled communication stalls are not a lost link)
+    d["loop"]["rate_hz"] = "auto"
+    d["plc"].update(host=host, port=port, reconnect_initial_s=0.05, reconnect_max_s=0.2, io_timeout_s=0.08)
     d["telemetry"]["data_dir"] = str(tmp_path / "data")
     # CI machines are noisy: deadline overruns and a soft-PLC (a Python process) that stalls for tens of ms
     # (a stale heartbeat) are not what these tests are about; the link faults are
@@ -67,7 +71,7 @@ def _read_pc_to_plc(host: str, port: int) -> PcToPlc:
 
 
 def test_killed_plc_is_detected_within_one_period(soft_plc_factory, tmp_path):
-    host, port, proc = soft_plc_factory()
+    host, port, proc = soft_plc_factory(*S7_1200)
     loop = _loop(host, port, tmp_path)
     try:
         _ticks_for(loop, 0.3)
@@ -84,7 +88,7 @@ def test_killed_plc_is_detected_within_one_period(soft_plc_factory, tmp_path):
 
 
 def test_frozen_plc_is_detected_within_three_periods_plus_timeout(soft_plc_factory, tmp_path):
-    host, port, proc = soft_plc_factory()
+    host, port, proc = soft_plc_factory(*S7_1200)
     loop = _loop(host, port, tmp_path)
     try:
         _ticks_for(loop, 0.3)
@@ -101,7 +105,7 @@ def test_frozen_plc_is_detected_within_three_periods_plus_timeout(soft_plc_facto
         # while frozen, every reconnect attempt is bounded too: the loop keeps cycling
         n = loop.stats.cycles
         _ticks_for(loop, 0.5)
-        assert loop.stats.cycles - n > 0.5 * 0.5 * loop.cfg.loop.rate_hz
+        assert loop.stats.cycles - n > 0.5 * 0.5 / loop.period
         # thawed: reconnect, the PLC gets the safe block, and the press stays in FAULT
         proc.clear("freeze")
         _ticks_for(loop, 1.0)
@@ -114,7 +118,7 @@ def test_frozen_plc_is_detected_within_three_periods_plus_timeout(soft_plc_facto
 
 
 def test_restarted_plc_is_reconnected_within_2s_and_motion_waits_for_the_plc(soft_plc_factory, tmp_path):
-    host, port, proc = soft_plc_factory()
+    host, port, proc = soft_plc_factory(*S7_1200)
     loop = _loop(host, port, tmp_path)
     try:
         _ticks_for(loop, 0.3)
