@@ -22,6 +22,7 @@ reset and a new ``cycle_start`` (the stage machine enforces it).
 from __future__ import annotations
 
 import gc
+import math
 import os
 import sys
 import threading
@@ -278,6 +279,7 @@ class ControlLoop:
 
     # ------------------------------------------------------------------
     _stroke_done: tuple[int, int] | None = None
+    _fault_trace: tuple[int, int, float, dict] | None = None  # (fault number, first record, t of the fault, facts)
     _connect_thread: threading.Thread | None = None
     _connect_error: BaseException | None = None
     _carried_lateness = 0.0
@@ -317,11 +319,48 @@ class ControlLoop:
             stroke, first = self._stroke_done
             self._stroke_done = None
             self.writer.stroke_done(stroke, first, self.ring.cursor)
+        ft = self._fault_trace
+        if ft is not None and t_start - self._t0 - ft[2] >= self.cfg.telemetry.fault_tail_s:
+            self._hand_fault_trace()
+
+    def _hand_fault_trace(self) -> None:
+        """The pending fault's records, up to the last one committed, to the writer."""
+        fault, first, _, facts = self._fault_trace
+        self._fault_trace = None
+        self.writer.fault_done(fault, first, self.ring.cursor, facts)
+
+    def _start_fault_trace(self, res) -> None:
+        """Open the trace of the fault just latched: from its stroke's start, or ``fault_history_s`` before it."""
+        tc = self.cfg.telemetry
+        if self._fault_trace is not None:  # a second fault inside the first one's tail: that one ends here
+            self._hand_fault_trace()
+        if not tc.fault_traces:
+            return
+        in_stroke = self._stroke_first >= 0
+        if in_stroke:
+            first = self._stroke_first
+        else:
+            first = max(0, self.ring.cursor - math.ceil(tc.fault_history_s / self.period))
+        # never more than the ring holds once the tail is in (the writer would find it overwritten)
+        tail = math.ceil(tc.fault_tail_s / self.period) + 1
+        first = max(first, self.ring.cursor + tail - self.ring.capacity)
+        t_fault = self._cycle_start - self._t0  # the trace's own time base (t_s of its records)
+        facts = {
+            "fault_code": int(res.fault_code),
+            "fault_name": FaultCode(res.fault_code).name,
+            "cause": res.cause,
+            "stage_before": res.source.name,
+            "stroke_in_progress": in_stroke,
+            "t_fault_s": round(t_fault, 4),
+        }
+        self._fault_trace = (len(self.stats.faults), first, t_fault, facts)
 
     def _on_transition(self, res) -> None:
         self.stats.transitions += 1
         src, dst = res.source, res.stage
         if dst == Stage.FA:
+            if self._fault_trace is not None:  # reset and a new stroke inside the tail: the tail ends here
+                self._hand_fault_trace()
             self._stroke_first = self.ring.cursor
         elif dst == Stage.IDLE and src == Stage.FR and self._stroke_first >= 0:
             self.stats.strokes += 1
@@ -337,8 +376,9 @@ class ControlLoop:
         elif dst in (Stage.FAULT, Stage.HALT):
             if self._stroke_first >= 0:
                 self._log_learning(self.controller.end_stroke(completed=False))
-            self._stroke_first = -1
             self.stats.faults.append((self.inputs.t_s, int(res.fault_code), res.cause))
+            self._start_fault_trace(res)
+            self._stroke_first = -1
             if self.feed is not None:
                 self.feed.send_fault(self.clock.now(), int(res.fault_code), len(self.stats.faults), self.inputs.t_s,
                                      res.cause)  # fmt: skip
@@ -562,6 +602,8 @@ class ControlLoop:
             except LinkError as exc:
                 self.log.error("safe_output_on_shutdown_failed", error=str(exc))
         self.link.close()
+        if self._fault_trace is not None:  # stopped inside a fault's tail: what there is of it
+            self._hand_fault_trace()
         self.writer.close()
         fd = {}
         if self.feed is not None:

@@ -1,4 +1,4 @@
-"""Per-cycle telemetry: a preallocated ring, and a writer thread for stroke traces.
+"""Per-cycle telemetry: a preallocated ring, and a writer thread for stroke and fault traces.
 
 The loop writes one record per cycle into a numpy structured ring (no
 allocation: item assignment into preallocated memory) and, when a stroke ends,
@@ -8,6 +8,12 @@ logs the summary.  The loop never waits for the writer.  If the writer falls so
 far behind that the ring overwrote a span before it was copied, or the disk
 refuses the file, the loss is counted (``records_lost``, ``strokes_lost``) and
 logged — never silent.
+
+A fault gets a trace of its own (``fault-NNNNNNN.csv``, same columns): the stroke
+it ended, or the last ``fault_history_s`` outside a stroke, and ``fault_tail_s``
+after it, so the plant's response to the safe output is on record too.  Fault
+traces have their own numbering, retention and counters (``faults_written``,
+``faults_lost``): the stroke counters stay those of completed strokes.
 """
 
 from __future__ import annotations
@@ -57,6 +63,17 @@ class TelemetryConfig(BaseModel):
         1 << 16, ge=1024, le=1 << 22,
         description="per-cycle records held in memory (must exceed the longest stroke plus writer lag)",
     )
+    fault_traces: bool = Field(
+        True, description="write one CSV trace per fault (fault-NNNNNNN.csv): the stroke it ended, and what followed"
+    )
+    fault_history_s: float = Field(
+        2.0, ge=0.0, le=60.0, description="a fault outside a stroke: the seconds before it its trace starts with"
+    )
+    fault_tail_s: float = Field(
+        1.0, ge=0.0, le=60.0,
+        description="seconds after the fault its trace goes on (the press's response to the safe output)",
+    )
+    keep_faults: int = Field(100, ge=1, le=1_000_000, description="fault traces kept; the oldest are removed first")
 
     @field_validator("data_dir")
     @classmethod
@@ -133,7 +150,8 @@ class StrokeWriter:
         self.summarize = summarize
         self.on_summary = on_summary
         self.log = structlog.get_logger("fbpress.telemetry")
-        self._pending: collections.deque[tuple[int, int, int]] = collections.deque()
+        # (stroke, first, end, None) or (fault number, first, end, fault facts)
+        self._pending: collections.deque[tuple[int, int, int, dict | None]] = collections.deque()
         self._wake = threading.Event()
         self._stop = False
         self._thread: threading.Thread | None = None
@@ -141,13 +159,25 @@ class StrokeWriter:
         self.strokes_lost = 0
         self.records_written = 0
         self.records_lost = 0
+        self.faults_written = 0
+        self.faults_lost = 0
         self.summaries: collections.deque[dict] = collections.deque(maxlen=64)
         self._dir_ready = False
         self._offset = 0
+        self._fault_offset = 0
 
     # -- called from the loop (cheap, never blocks) -----------------------
     def stroke_done(self, stroke: int, first: int, end: int) -> None:
-        self._pending.append((stroke, first, end))
+        self._pending.append((stroke, first, end, None))
+        self._wake.set()
+
+    def fault_done(self, fault: int, first: int, end: int, facts: dict) -> None:
+        """Hand records ``first..end-1`` over as the trace of fault number ``fault``.
+
+        ``facts`` (fault code and name, cause, ``t_fault_s``, ``stroke_in_progress``) go into the
+        ``fault_trace`` log event beside the file.
+        """
+        self._pending.append((fault, first, end, facts))
         self._wake.set()
 
     # -- lifecycle -----------------------------------------------------------
@@ -178,10 +208,28 @@ class StrokeWriter:
             self._wake.wait(0.5)
             self._wake.clear()
             while self._pending:
-                stroke, first, end = self._pending.popleft()
-                self._handle(stroke, first, end)
+                number, first, end, facts = self._pending.popleft()
+                if facts is None:
+                    self._handle(number, first, end)
+                else:
+                    self._handle_fault(number, first, end, facts)
             if self._stop and not self._pending:
                 return
+
+    def _handle_fault(self, fault: int, first: int, end: int, facts: dict) -> None:
+        event = {"fault": fault, **facts, "records": end - first}
+        try:
+            rec = self.ring.copy_span(first, end)
+            if rec is None:
+                raise OSError("ring overwritten before the writer copied it")
+            if self.cfg.write_traces:
+                event["trace"] = str(self._write_file("fault", fault, rec))
+                self.faults_written += 1
+        except Exception as exc:  # a fault trace never costs the writer thread
+            self.faults_lost += 1
+            self.log.error("fault_trace_lost", **event, reason=f"{type(exc).__name__}: {exc}")
+            return
+        self.log.info("fault_trace", **event)
 
     def _handle(self, stroke: int, first: int, end: int) -> None:
         try:
@@ -227,14 +275,19 @@ class StrokeWriter:
                 self.log.error("stroke_summary_not_published", stroke=stroke, error=f"{type(exc).__name__}: {exc}")
 
     def _write(self, stroke: int, rec: np.ndarray) -> Path:
+        return self._write_file("stroke", stroke, rec)
+
+    def _write_file(self, kind: str, number: int, rec: np.ndarray) -> Path:
         d = self.cfg.data_dir
         if not self._dir_ready:
             d.mkdir(mode=0o750, parents=True, exist_ok=True)
             # Number on from the traces already there, so a restarted service
-            # never overwrites the strokes of the run before it.
+            # never overwrites the strokes (or faults) of the run before it.
             self._offset = max((_trace_number(p) for p in d.glob("stroke-*.csv")), default=0)
+            self._fault_offset = max((_trace_number(p) for p in d.glob("fault-*.csv")), default=0)
             self._dir_ready = True
-        path = d / f"stroke-{self._offset + stroke:07d}.csv"
+        offset = self._offset if kind == "stroke" else self._fault_offset
+        path = d / f"{kind}-{offset + number:07d}.csv"
         tmp = path.with_suffix(".csv.tmp")
         names = rec.dtype.names
         # Write-then-rename: a reader (or a crash) never sees half a trace.
@@ -249,12 +302,13 @@ class StrokeWriter:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-        self._prune()
+        self._prune(kind)
         return path
 
-    def _prune(self) -> None:
-        traces = sorted(self.cfg.data_dir.glob("stroke-*.csv"))
-        for old in traces[: max(0, len(traces) - self.cfg.keep_strokes)]:
+    def _prune(self, kind: str = "stroke") -> None:
+        keep = self.cfg.keep_strokes if kind == "stroke" else self.cfg.keep_faults
+        traces = sorted(self.cfg.data_dir.glob(f"{kind}-*.csv"))
+        for old in traces[: max(0, len(traces) - keep)]:
             with contextlib.suppress(OSError):
                 old.unlink()
 
