@@ -29,6 +29,9 @@ armed_loop
     ``armed_loop(sim, cfg=None) -> ControlLoop``: the runtime (default config, traces under the
     test's tmp_path) on a :class:`fbpress.hil_sim.lockstep.LockstepSim`, started and armed by a
     ``cycle_start`` edge: the next ticks start a stroke.
+
+Every test is also checked not to leave the default trace directory (``fbpress-data``) in the
+working directory: a loop that faults writes a fault trace, and a test must point it at tmp_path.
 """
 
 from __future__ import annotations
@@ -37,8 +40,17 @@ import socket
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
+from pathlib import Path
 
 import pytest
+
+
+@pytest.fixture(autouse=True)
+def _no_traces_in_the_working_directory() -> Iterator[None]:
+    default = Path("fbpress-data")  # telemetry.data_dir's default, relative to where pytest runs
+    there = default.exists()
+    yield
+    assert there or not default.exists(), "the test wrote traces to ./fbpress-data: set telemetry.data_dir"
 
 
 def find_free_port(host: str = "127.0.0.1") -> int:

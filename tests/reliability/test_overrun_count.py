@@ -39,10 +39,12 @@ class StallOnceClock:
         self.inner.sleep_until(t + stall)
 
 
-def overruns_after_one_stall(stall_s: float) -> tuple[list[int], int, ControlLoop]:
+def overruns_after_one_stall(stall_s: float, data_dir) -> tuple[list[int], int, ControlLoop]:
     sim = LockstepSim(seed=0)
     clock = StallOnceClock(sim.clock)
-    loop = ControlLoop(PressConfig(), sim.link, clock)
+    d = PressConfig().model_dump()
+    d["telemetry"]["data_dir"] = str(data_dir)  # a fault writes its trace
+    loop = ControlLoop(PressConfig.model_validate(d), sim.link, clock)
     loop.start()
     try:
         for _ in range(50):
@@ -58,19 +60,19 @@ def overruns_after_one_stall(stall_s: float) -> tuple[list[int], int, ControlLoo
 
 
 @pytest.mark.parametrize("fraction", [0.6, 0.9])
-def test_one_stall_shorter_than_the_overrun_tolerance_does_not_fault(fraction):
+def test_one_stall_shorter_than_the_overrun_tolerance_does_not_fault(fraction, tmp_path):
     cfg = PressConfig()
     tolerance_s = cfg.supervision.overrun_cycles / cfg.loop.rate_hz
-    codes, late, _ = overruns_after_one_stall(fraction * tolerance_s)
+    codes, late, _ = overruns_after_one_stall(fraction * tolerance_s, tmp_path)
     assert FaultCode.DEADLINE_OVERRUN not in codes
     assert FaultCode.PLC_WATCHDOG not in codes  # the PLC's watchdog tolerates what the PC does
     assert late == 1  # one stall, one late cycle
 
 
-def test_one_stall_longer_than_the_overrun_tolerance_faults():
+def test_one_stall_longer_than_the_overrun_tolerance_faults(tmp_path):
     cfg = PressConfig()
     tolerance_s = cfg.supervision.overrun_cycles / cfg.loop.rate_hz
-    codes, late, loop = overruns_after_one_stall(1.1 * tolerance_s)
+    codes, late, loop = overruns_after_one_stall(1.1 * tolerance_s, tmp_path)
     # the PLC's watchdog is the PC's own tolerance (+ a write and a scan): either may be read first
     assert len(codes) == 1 and codes[0] in (FaultCode.DEADLINE_OVERRUN, FaultCode.PLC_WATCHDOG)
     assert late >= 1
