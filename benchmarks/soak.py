@@ -42,6 +42,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import faulthandler
 import json
 import os
 import signal
@@ -149,6 +150,8 @@ def _summary(loop: ControlLoop, counter: RecordCounter, data_dir: Path, rss: dic
             "written": w.records_written,
             "lost": w.records_lost,
             "written_equals_expected": w.records_written == counter.records and w.strokes_written == st.strokes,
+            "fault_traces_written": w.faults_written,
+            "fault_traces_lost": w.faults_lost,
         },
         "traces": check_newest_traces(data_dir, list(w.summaries)),
     }
@@ -400,12 +403,16 @@ def soak_realtime(args, data_dir: Path) -> dict:
         plc_rss["end_kib"] = rss_kib(plc.proc.proc.pid)
         rss["end_kib"] = rss_kib()
     finally:
+        # the wind-down (loop, sampler, probes, recovery helper, soft-PLC) must end: if it does not, every
+        # thread's stack goes to stderr each minute, so the place it waits is named
+        faulthandler.dump_traceback_later(60.0, repeat=True)
         loop.stop()
         lag.stop()
         probe.stop()
         if helper is not None:
             helper.join(30.0)
         plc.stop()
+        faulthandler.cancel_dump_traceback_later()
     wall = time.perf_counter() - t0
     rss["after_stop_kib"] = rss_kib()
     lags = [f.get("max_lag_s") for f in plc.finals if f.get("max_lag_s") is not None]
@@ -433,7 +440,8 @@ def soak_realtime(args, data_dir: Path) -> dict:
         "faults_explained_by_host_stall": verdict["faults_explained_by_host_stall"],
         "faults_unexpected": verdict["faults_unexpected"],
         "unexpected_faults": verdict["unexpected"],
-        "fault_classification": [{**f, "cycles_before": fault_cycles.get(i)} for i, f in enumerate(verdict["faults"])],
+        "fault_classification": [{**f, "cycles_before": fault_cycles.get(i), "trace": _fault_trace(data_dir, i + 1)}
+                                 for i, f in enumerate(verdict["faults"])],
         "stopped_early_by_signal": stop_signal[0] if stop_signal else None,
         "classifier_rule": {k: getattr(rule, k) for k in rule.__dataclass_fields__},
         "host_stalls": probe.summary(t_loop0),
@@ -451,6 +459,12 @@ def soak_realtime(args, data_dir: Path) -> dict:
         },
     }
     return _summary(loop, counter, data_dir, rss, wall, extra)
+
+
+def _fault_trace(data_dir: Path, number: int) -> str | None:
+    """The runtime's trace of fault ``number`` (the stroke it ended and the second after), if written."""
+    path = data_dir / f"fault-{number:07d}.csv"
+    return str(path) if path.exists() else None
 
 
 def _cycles_before_fault(loop: ControlLoop, n: int = 40) -> dict:
