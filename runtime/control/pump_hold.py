@@ -55,6 +55,15 @@ class PumpHoldConfig(BaseModel):
         allow_inf_nan=False,
         description="allowed shortfall of the fast pressure [Pa] (breakthrough's jump dips it by ≈ 4 bar)",
     )
+    dip_time_s: float = Field(
+        0.1,
+        ge=0.0,
+        le=1.0,
+        allow_inf_nan=False,
+        description="a shortfall beyond tolerance_Pa counts once it has lasted this long [s] (0.1 = one period of "
+        "the fast oil column's ≈ 11 Hz mode: the slide's jump at breakthrough dips the pressure for one swing of "
+        "it); the BL → FR release is checked at once, whatever this is",
+    )
 
 
 class PumpHold:
@@ -81,7 +90,9 @@ class PumpHold:
         The last command was cut by the speed or slew limit (the PLC then must not run the trim on).
     """
 
-    __slots__ = ("_carry", "_gain", "_hold", "_k_v", "_max", "_slew", "config", "elapsed_s", "limited", "rpm")
+    __slots__ = (
+        "_carry", "_gain", "_hold", "_k_v", "_max", "_slew", "config", "elapsed_s", "limited", "rpm", "short_s",
+    )
 
     def __init__(
         self,
@@ -101,6 +112,7 @@ class PumpHold:
         self._slew = slew_rpm_s
         self.rpm = 0.0
         self.elapsed_s = 0.0
+        self.short_s = 0.0
         self.limited = False
 
     @property
@@ -112,6 +124,7 @@ class PumpHold:
         """BL entry: continue from the pump's last command ``rpm`` (the slew limit starts there)."""
         self.rpm = rpm
         self.elapsed_s = 0.0
+        self.short_s = 0.0
 
     def check_release(self, fast_Pa: float) -> None:
         """BL → FR: raise ``ControlFaultError`` unless the fast pressure carries the slide."""
@@ -126,20 +139,25 @@ class PumpHold:
     def check_build(self, fast_Pa: float, dt: float) -> None:
         """One BL cycle of the build-up watch: raise unless the pressure is built once it should be.
 
+        The shortfall must have lasted ``dip_time_s``: the pressure's dip as the slide jumps at
+        breakthrough is a transient of the fast oil column, not a pressure that cannot be built
+        (and the release into FR is checked at once by :meth:`check_release`).
+
         Raises
         ------
         fbpress.runtime.faults.ControlFaultError
             ``BACKPRESSURE_TIMEOUT`` once ``build_timeout_s`` have passed in BL
             with the fast pressure short of the hold pressure by more than
-            ``tolerance_Pa``.
+            ``tolerance_Pa`` for ``dip_time_s``.
         """
         self.elapsed_s += dt
         short = self._hold - fast_Pa
-        if self.elapsed_s >= self.config.build_timeout_s and short > self.config.tolerance_Pa:
+        self.short_s = self.short_s + dt if short > self.config.tolerance_Pa else 0.0
+        if self.elapsed_s >= self.config.build_timeout_s and self.short_s >= self.config.dip_time_s - 1e-9:
             raise ControlFaultError(
                 FaultCode.BACKPRESSURE_TIMEOUT,
                 f"fast pressure {fast_Pa / 1e5:.1f} bar, {short / 1e5:.1f} bar short of the hold pressure "
-                f"{self.elapsed_s:.3f} s into BL",
+                f"for {self.short_s:.3f} s, {self.elapsed_s:.3f} s into BL",
             )
 
     def update(self, target_m_s: float, fast_Pa: float, dt: float) -> float:

@@ -268,6 +268,22 @@ def test_back_pressure_not_built_in_time_faults_and_is_not_released_into_fr():
         h.check_release(40e5)
 
 
+def test_a_dip_shorter_than_dip_time_s_after_the_build_is_no_fault_a_lasting_one_is():
+    h = _hold(build_timeout_s=0.1, tolerance_Pa=10e5, dip_time_s=0.05)
+    h.reset(0.0)
+    for _ in range(100):  # built
+        h.check_build(66e5, DT)
+    for _ in range(2):  # two breakthrough-like dips 12 bar short, 0.048 s each, 0.01 s apart
+        for _ in range(24):
+            h.check_build(56e5, DT)
+        for _ in range(5):
+            h.check_build(66e5, DT)
+    for _ in range(24):  # the same dip 0.002 s longer: the 25th short cycle is one too many
+        h.check_build(56e5, DT)
+    with pytest.raises(ControlFaultError, match=r"short of the hold pressure for 0\.050 s"):
+        h.check_build(56e5, DT)
+
+
 def test_phased_runs_the_pump_in_bl_only_with_the_hold_and_checks_the_release():
     state = State(fast_pressure_Pa=68e5)
     off = PhasedController(PhasedPidConfig(), measured_pressures=True)
