@@ -28,6 +28,7 @@ supervision settings; :func:`fault_window` holds the rule, documented there.
 from __future__ import annotations
 
 import argparse
+import bisect
 import contextlib
 import itertools
 import json
@@ -283,10 +284,6 @@ def classify_faults(
     }
 
 
-def _same_event(a: Stall, b: Stall) -> bool:
-    return a.start_s <= b.end_s and a.end_s >= b.start_s
-
-
 def summarize_stalls(stalls: Sequence[Stall], n_cpus: int | None = None) -> dict:
     """Count, max and p99 of the stalls (ms), a histogram, and how many hit every CPU at once.
 
@@ -309,12 +306,29 @@ def summarize_stalls(stalls: Sequence[Stall], n_cpus: int | None = None) -> dict
     cpus = sorted({s.cpu for s in stalls if s.cpu is not None})
     out["per_cpu"] = {str(c): sum(s.cpu == c for s in stalls) for c in cpus}
     if n_cpus and n_cpus > 1:
-        first = [s for s in stalls if s.cpu == (cpus[0] if cpus else None)]
-        others = [c for c in range(n_cpus) if c != (cpus[0] if cpus else None)]
-        out["all_cpus"] = sum(
-            all(any(o.cpu == c and _same_event(o, s) for o in stalls) for c in others) for s in first
-        )
+        lead = cpus[0] if cpus else None
+        first = [s for s in stalls if s.cpu == lead]
+        others = [_Overlaps([o for o in stalls if o.cpu == c]) for c in range(n_cpus) if c != lead]
+        out["all_cpus"] = sum(all(o.any_with(s) for o in others) for s in first)
     return out
+
+
+class _Overlaps:
+    """Whether any of one CPU's stalls overlaps a given one: O(log n) per question.
+
+    A 30-minute soak records some 10⁵ stalls per CPU; asking every stall against every other
+    one would take hours at the end of the run.  Sorted by start with a running maximum of the
+    ends, "some stall starting by ``s.end_s`` ends at or after ``s.start_s``" is one bisection.
+    """
+
+    def __init__(self, stalls: Sequence[Stall]) -> None:
+        ordered = sorted(stalls, key=lambda x: x.start_s)
+        self._starts = [x.start_s for x in ordered]
+        self._max_end = list(itertools.accumulate((x.end_s for x in ordered), max))
+
+    def any_with(self, s: Stall) -> bool:
+        k = bisect.bisect_right(self._starts, s.end_s)  # those starting at or before s ends
+        return k > 0 and self._max_end[k - 1] >= s.start_s
 
 
 def read_steal_ticks(path: str = "/proc/stat") -> dict[str, int]:

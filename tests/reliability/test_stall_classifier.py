@@ -193,6 +193,28 @@ def test_the_stall_summary_histogram_counts_every_stall_once():
     assert stall_probe.summarize_stalls(both, n_cpus=2)["all_cpus"] == 1
 
 
+@pytest.mark.parametrize("n_cpus", [2, 3])
+def test_all_cpus_counts_the_first_cpus_stalls_that_overlap_one_on_every_other_cpu(n_cpus):
+    import random
+
+    rnd = random.Random(n_cpus)
+    stalls = []
+    for _ in range(600):  # dense enough that overlaps, near misses and touching ends all occur
+        t = round(rnd.uniform(0.0, 5.0), 3)
+        d = rnd.choice([0.001, 0.002, 0.005, 0.02])
+        stalls.append(Stall(t, t + d, d - 0.001, rnd.randrange(n_cpus)))
+
+    def overlaps(a, b):
+        return a.start_s <= b.end_s and a.end_s >= b.start_s
+
+    expect = sum(
+        all(any(o.cpu == c and overlaps(o, s) for o in stalls) for c in range(1, n_cpus))
+        for s in stalls if s.cpu == 0
+    )  # fmt: skip
+    got = stall_probe.summarize_stalls(stalls, n_cpus=n_cpus)["all_cpus"]
+    assert got == expect and 0 < expect < sum(s.cpu == 0 for s in stalls)
+
+
 def test_shifted_puts_a_probe_stall_on_the_loops_clock():
     s = Stall(1000.5, 1000.53, 0.029, 1).shifted(1000.0)
     assert (s.start_s, s.end_s, s.stalled_s, s.cpu) == pytest.approx((0.5, 0.53, 0.029, 1))
