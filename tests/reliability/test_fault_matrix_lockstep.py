@@ -26,7 +26,26 @@ CASE_NAMES = [
     "overrun", "disk-full", "bad-reload", "sigterm", "sigkill",
 ]
 
-KNOWN: dict[str, dict[str, str]] = {}
+_VRING = (
+    "the stop 0.1 s into BL, at contact (≈ 10 mm/s, main 30 bar), holds the slide, then the decompression "
+    "releases the V-ring/counter forces over 20 ms while the main pressure still pushes: the slide springs up "
+    "0.7 mm at ≈ 54 mm/s (limit 30). The plant releases them with the decompression valve "
+    "(hil_sim/plant/equations.py, 'process'); ramping the release with the main pressure needs it as a PLC "
+    "output of its own (hil_sim/plc.py, docs/reliability.md 'What the stop does not prevent')"
+)
+KNOWN: dict[str, dict[str, str]] = {
+    "stop": {
+        "sensor-nan": _VRING,
+        "sensor-spike": _VRING,
+        "sensor-range": _VRING,
+        "estop-FR": (
+            "FR at −194 mm/s: the PLC's pump ramp stops the slide on the fast cylinders' oil in ≈ 24 ms (p_f 40 → "
+            "123 bar), overshooting to −197 mm/s in the first ms (1.7 %, the check allows 1 %), then the column "
+            "rebounds the slide up at ≈ 128 mm/s over ≈ 4 mm before its ≈ 11 Hz swing dies out; the stop in FR "
+            "(hil_sim/plc.py, the stop's pump ramp) needs damping of that rebound"
+        ),
+    },
+}
 """check -> case -> why it fails today (strict xfail: the marker must go with the fix)."""
 
 
@@ -70,6 +89,21 @@ def test_motion_does_not_resume_without_a_reset(matrix_result, name):
     assert doc["detected_after_ms"] is not None, "the runtime never reacted, so it never stopped"
     assert doc["resumed_without_reset"] is False, doc["notes"]
     assert doc["final_block_safe"] is True
+
+
+# every safety case with a plant to watch: not plc-kill (the soft-PLC is gone), slug (a return to BDC, not a
+# stop) nor overrun (the loop starved; its plant is the stop matrix's, tests/reliability/test_stop_concept.py)
+STOPPING = [n for n in SAFETY if n not in ("plc-kill", "slug", "overrun")]
+
+
+@pytest.mark.parametrize("name", _params(STOPPING, "stop"))
+def test_the_press_comes_to_a_safe_stop(matrix_result, name):
+    """Judged by the plant: the stop does not speed the slide up, opens no relief, decompresses within the
+    stop concept's rate and keeps DT/BL travel small (``hil_sim/faults/response.py``, ``judge``)."""
+    doc = matrix_result(name)
+    stop = {k: v for k, v in doc["checks"].items() if k.startswith("stop_")}
+    assert doc["plant_response"] is not None and stop, doc["errors"]
+    assert all(stop.values()), ({k for k, v in stop.items() if not v}, doc["plant_response"])
 
 
 @pytest.mark.parametrize("name", _params(RECOVERING, "recovery"))
