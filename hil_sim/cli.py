@@ -56,8 +56,8 @@ def _add_serve_arguments(p: argparse.ArgumentParser) -> None:
         "--s7-timing",
         metavar="PRESET|FILE",
         default="ideal",
-        help="when READ/WRITE requests are answered: a preset (ideal, s7-1200, s7-1500; config/s7-timing.toml), "
-        "a timing file (e.g. from fbpress probe), or FILE:NAME (default ideal: at once)",
+        help="when READ/WRITE requests are answered: a preset (ideal, s7-1200, s7-1200-busy, s7-1500; "
+        "config/s7-timing.toml), a timing file (e.g. from fbpress probe), or FILE:NAME (default ideal: at once)",
     )
     p.add_argument(
         "--control",

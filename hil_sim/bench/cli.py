@@ -222,7 +222,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--s7-timing",
         metavar="PRESET|FILE",
         default=DEFAULT_S7_TIMING,
-        help="how the soft-PLC answers S7 reads and writes: a preset (ideal, s7-1200, s7-1500; "
+        help="how the soft-PLC answers S7 reads and writes: a preset (ideal, s7-1200, s7-1200-busy, s7-1500; "
         f"config/s7-timing.toml), a timing file from fbpress probe, or FILE:NAME (default {DEFAULT_S7_TIMING})",
     )
     p.add_argument("--no-plots", action="store_true", help="skip the PNGs")

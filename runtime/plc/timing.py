@@ -247,6 +247,17 @@ BUILTIN_PRESETS: dict[str, S7Timing] = {
         stall_min_s=0.02,
         stall_max_s=0.06,
     ),
+    "s7-1200-busy": ScanTiming(
+        description="S7-1200 with a crowded communication share: as s7-1200, with a 20-60 ms stall every ≈ 1.7 s",
+        scan_s=0.005,
+        comm_share=0.2,
+        read_service_s=0.0009,
+        write_service_s=0.0009,
+        jitter_s=0.001,
+        stall_probability=0.003,
+        stall_min_s=0.02,
+        stall_max_s=0.06,
+    ),
     "s7-1500": ScanTiming(
         description="S7-1500: 50 % of each 1 ms time slice for communication, ≈ 1 ms per request",
         scan_s=0.001,
