@@ -347,7 +347,7 @@ class ControlLoop:
         t_fault = self._cycle_start - self._t0  # the trace's own time base (t_s of its records)
         facts = {
             "fault_code": int(res.fault_code),
-            "fault_name": FaultCode(res.fault_code).name,
+            "fault_name": getattr(res.fault_code, "name", str(res.fault_code)),
             "cause": res.cause,
             "stage_before": res.source.name,
             "stroke_in_progress": in_stroke,
