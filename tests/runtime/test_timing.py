@@ -36,12 +36,12 @@ PRESETS_FILE = ROOT / "config" / "s7-timing.toml"
 
 def test_the_presets_file_is_the_builtin_presets():
     assert load_timing_file(PRESETS_FILE).presets == BUILTIN_PRESETS
-    assert set(BUILTIN_PRESETS) == {"ideal", "s7-1200", "s7-1500"}
+    assert set(BUILTIN_PRESETS) == {"ideal", "s7-1200", "s7-1200-busy", "s7-1500"}
 
 
 def test_every_preset_cites_its_sources_in_the_file():
     text = PRESETS_FILE.read_text()
-    for name in ("s7-1200", "s7-1500"):
+    for name in ("s7-1200", "s7-1200-busy", "s7-1500"):
         block = text.split(f"[presets.{name}]", 1)[1].split("[presets.", 1)[0]
         assert "# Sources:" in block, name
     assert "github.com/gijzelaerr/python-snap7/issues/198" in text
