@@ -247,17 +247,6 @@ BUILTIN_PRESETS: dict[str, S7Timing] = {
         stall_min_s=0.02,
         stall_max_s=0.06,
     ),
-    "s7-1200-busy": ScanTiming(
-        description="S7-1200 with a crowded communication share: as s7-1200, with a 20-60 ms stall every ≈ 1.7 s",
-        scan_s=0.005,
-        comm_share=0.2,
-        read_service_s=0.0009,
-        write_service_s=0.0009,
-        jitter_s=0.001,
-        stall_probability=0.003,
-        stall_min_s=0.02,
-        stall_max_s=0.06,
-    ),
     "s7-1500": ScanTiming(
         description="S7-1500: 50 % of each 1 ms time slice for communication, ≈ 1 ms per request",
         scan_s=0.001,
@@ -271,6 +260,13 @@ BUILTIN_PRESETS: dict[str, S7Timing] = {
     ),
 }
 """The presets by name; ``config/s7-timing.toml`` spells out the same figures with their sources."""
+# a crowded communication share: the s7-1200's figures, its stalls 30 times as often
+BUILTIN_PRESETS["s7-1200-busy"] = BUILTIN_PRESETS["s7-1200"].model_copy(
+    update={
+        "description": "S7-1200 with a crowded communication share: as s7-1200, with a 20-60 ms stall every ≈ 1.7 s",
+        "stall_probability": 0.003,
+    }
+)
 
 
 def load_timing_file(path: str | Path) -> S7TimingFile:
