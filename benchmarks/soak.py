@@ -419,6 +419,7 @@ def soak_realtime(args, data_dir: Path) -> dict:
     t_loop0 = loop._t0
     all_stalls = probe.snapshot()  # after the run's RSS readings: every stall, for the result
     verdict, _ = classify_so_far(all_stalls)
+    traces = {e["fault"]: e.get("trace") for e in loop.writer.fault_events}  # the runtime's trace of each fault
     extra = {
         "mode": "realtime",
         "seed": args.seed,
@@ -440,7 +441,7 @@ def soak_realtime(args, data_dir: Path) -> dict:
         "faults_explained_by_host_stall": verdict["faults_explained_by_host_stall"],
         "faults_unexpected": verdict["faults_unexpected"],
         "unexpected_faults": verdict["unexpected"],
-        "fault_classification": [{**f, "cycles_before": fault_cycles.get(i), "trace": _fault_trace(data_dir, i + 1)}
+        "fault_classification": [{**f, "cycles_before": fault_cycles.get(i), "trace": traces.get(i + 1)}
                                  for i, f in enumerate(verdict["faults"])],
         "stopped_early_by_signal": stop_signal[0] if stop_signal else None,
         "classifier_rule": {k: getattr(rule, k) for k in rule.__dataclass_fields__},
@@ -459,12 +460,6 @@ def soak_realtime(args, data_dir: Path) -> dict:
         },
     }
     return _summary(loop, counter, data_dir, rss, wall, extra)
-
-
-def _fault_trace(data_dir: Path, number: int) -> str | None:
-    """The runtime's trace of fault ``number`` (the stroke it ended and the second after), if written."""
-    path = data_dir / f"fault-{number:07d}.csv"
-    return str(path) if path.exists() else None
 
 
 def _cycles_before_fault(loop: ControlLoop, n: int = 40) -> dict:

@@ -162,6 +162,7 @@ class StrokeWriter:
         self.faults_written = 0
         self.faults_lost = 0
         self.summaries: collections.deque[dict] = collections.deque(maxlen=64)
+        self.fault_events: collections.deque[dict] = collections.deque(maxlen=256)  # the newest fault traces'
         self._dir_ready = False
         self._offset = 0
         self._fault_offset = 0
@@ -227,8 +228,11 @@ class StrokeWriter:
                 self.faults_written += 1
         except Exception as exc:  # a fault trace never costs the writer thread
             self.faults_lost += 1
-            self.log.error("fault_trace_lost", **event, reason=f"{type(exc).__name__}: {exc}")
+            event["reason"] = f"{type(exc).__name__}: {exc}"
+            self.fault_events.append(event)
+            self.log.error("fault_trace_lost", **event)
             return
+        self.fault_events.append(event)
         self.log.info("fault_trace", **event)
 
     def _handle(self, stroke: int, first: int, end: int) -> None:

@@ -66,6 +66,9 @@ def test_a_fault_mid_stroke_is_traced_from_the_strokes_start_through_its_tail(tm
     assert 0.5 - 1e-6 <= rec["t_s"][-1] - t_fault < 0.5 + 2 * loop.period
     w = loop.writer
     assert (w.faults_written, w.faults_lost, w.strokes_written, w.records_lost) == (1, 0, 0, 0)
+    (event,) = w.fault_events  # what the log's fault_trace event says, kept for the soak and the tests
+    assert event["trace"] == str(data / "fault-0000001.csv") and event["fault_name"] == "ESTOP"
+    assert event["stage_before"] == "BL" and event["stroke_in_progress"] is True
 
 
 def test_a_fault_outside_a_stroke_is_traced_from_fault_history_s_before_it(tmp_path):
@@ -104,4 +107,5 @@ def test_a_fault_trace_the_ring_no_longer_holds_is_counted_lost_never_half_writt
     loop.writer.start()
     loop.writer.close()
     assert (loop.writer.faults_written, loop.writer.faults_lost) == (0, 1)
+    assert "trace" not in loop.writer.fault_events[0] and "ring overwritten" in loop.writer.fault_events[0]["reason"]
     assert not (tmp_path / "data").exists() or list((tmp_path / "data").glob("fault-*")) == []
