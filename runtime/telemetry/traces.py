@@ -221,7 +221,7 @@ class StrokeWriter:
         event = {"fault": fault, **facts, "records": end - first}
         try:
             rec = self.ring.copy_span(first, end)
-            if rec is None:
+            if rec is None or not len(rec):  # empty: a tail longer than the ring holds (ring_cycles)
                 raise OSError("ring overwritten before the writer copied it")
             if self.cfg.write_traces:
                 event["trace"] = str(self._write_file("fault", fault, rec))
