@@ -86,7 +86,11 @@ class ControlChain:
         The current cycle's supervision verdict (timing, link and data).
     speed_m_s, target_m_s : float
         The current cycle's speed estimate (predicted to when the command acts, ``estimator.lead``)
-        and commanded target.
+        and the profile's target now (recorded and supervised).
+    command_target_m_s, feedforward_target_m_s : float
+        The target the controller's PID got (for when the command acts) and the one its flow
+        feed-forward was computed for (further ahead by ``actuators.pump_lag_s`` in the pump's stages);
+        left at the last motion cycle's outside one.
     position_m : float
         The current cycle's position as the stage machine and the profile see it (predicted likewise).
     lead_s : float
@@ -109,6 +113,8 @@ class ControlChain:
         self.speed_m_s = 0.0
         self.position_m = 0.0
         self.target_m_s = 0.0
+        self.command_target_m_s = 0.0
+        self.feedforward_target_m_s = 0.0
         self.lead_s = 0.0
         self.samples = 0
         self.write_delay_s = 0.0
@@ -138,6 +144,7 @@ class ControlChain:
         self.period = config.loop.period_s if period_s is None else period_s
         self.estimator = VelocityEstimator(config.estimator)
         self.profile = SpeedProfile(config.profile)
+        self._pump_lag_s = config.control.actuators.pump_lag_s
         self.ramp = RampClock(config.profile)
         self.supervisor = Supervisor(config.supervision)
         self.motion = MotionSupervisor(config.supervision, config.control.actuators.main_cylinder_area_m2)
@@ -293,8 +300,17 @@ class ControlChain:
             target = self.profile.target(stage, self._position_sample, t_ramp)
             t_cmd = t_ramp + self._ramp_lead_s if t_ramp > 0.0 else t_ramp
             target_cmd = self.profile.target(stage, pos, t_cmd) if self.lead_s > 0.0 else target
+            cs = control_stage(stage)
+            # the pump's flow feed-forward looks its own lag further ahead (actuators.pump_lag_s); not in
+            # FA's wait for lift-off (t_ramp 0: the pre-load's pressure loop, no ramp to lead)
+            tau = self._pump_lag_s if cs is not Stage.BL and t_ramp > 0.0 else 0.0
+            pos_ff, t_ff = pos + self.speed_m_s * tau, t_cmd + tau
+            target_ff = self.profile.target(stage, pos_ff, t_ff) if tau > 0.0 else target_cmd
+            self.command_target_m_s, self.feedforward_target_m_s = target_cmd, target_ff
             try:
-                out = self.controller.update(control_stage(stage), target_cmd, self.speed_m_s, dt, pos, state=st)
+                out = self.controller.update(
+                    cs, target_cmd, self.speed_m_s, dt, pos, state=st, ff_target_m_s=target_ff
+                )
             except ValueError as exc:
                 # a controller that found the press unfit (ControlFaultError) names the fault; else INTERNAL
                 code = exc.code if isinstance(exc, ControlFaultError) else FaultCode.INTERNAL
@@ -307,7 +323,7 @@ class ControlChain:
                 cmd.pump_rpm, cmd.valve_mA = out.pump_rpm, out.valve_mA
                 cmd.damping_rpm_per_Pa = self.controller.damping_rpm_per_Pa
                 cmd.damping_ref_Pa = self.controller.damping_ref_Pa
-                self._preview(stage, st, pos, t_cmd, target_cmd, cmd)
+                self._preview(stage, st, pos, t_cmd, target_cmd, cmd, pos_ff, t_ff, target_ff)
                 cmd.k_fa, cmd.k_dt, cmd.k_bl, cmd.k_fr = k_s(stage)
                 cmd.controller_active = True
                 cmd.fault_code = 0
@@ -320,12 +336,22 @@ class ControlChain:
         cmd.stage = int(stage)
 
     def _preview(
-        self, stage: Stage, st: PressState, pos: float, t_ramp: float, target: float, cmd: PressCommand
+        self,
+        stage: Stage,
+        st: PressState,
+        pos: float,
+        t_ramp: float,
+        target: float,
+        cmd: PressCommand,
+        pos_ff: float,
+        t_ff: float,
+        target_ff: float,
     ) -> None:
         """The command preview (``control.preview``): the feed-forward's rate along the profile.
 
         The PLC plays ``command + rate × (heartbeat − start) × tick`` (up to ``preview_max_s``) between
-        two blocks; ``start`` is the heartbeat of the sample this command was computed from.
+        two blocks; ``start`` is the heartbeat of the sample this command was computed from. The flow
+        feed-forward's rate is read where that feed-forward was (``*_ff``: ahead by the pump's lag).
         """
         cc = self.config.control
         if cc.preview == "none":
@@ -333,9 +359,10 @@ class ControlChain:
             return
         h = self.config.plc.heartbeat_period_s
         accel = (self.profile.target(stage, pos + self.speed_m_s * h, t_ramp + h) - target) / h
+        accel_ff = (self.profile.target(stage, pos_ff + self.speed_m_s * h, t_ff + h) - target_ff) / h
         cs = control_stage(stage)
         ff = self.controller.feedforward_for
-        rate = (ff(cs, target + accel * h) - ff(cs, target)) / h
+        rate = (ff(cs, target_ff + accel_ff * h) - ff(cs, target_ff)) / h
         gain = cmd.damping_rpm_per_Pa
         if gain > 0.0 and cs is not Stage.BL:
             # the PLC damps the fast pressure's change since the sample; the pressure the profile needs

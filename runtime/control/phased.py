@@ -142,6 +142,15 @@ class ActuatorConfig(BaseModel):
         description="leakage flow of pump and fast cylinders at the holding pressure, added to the feed-forward "
         "in FA/DT/FR [m³/s]; 0 = ignored",
     )
+    pump_lag_s: float = Field(
+        0.0,
+        ge=0.0,
+        le=0.05,
+        allow_inf_nan=False,
+        description="time constant of P1's own speed loop τ_n [s]: in FA, DT and FR the flow feed-forward is "
+        "computed for the target this long ahead (position and ramp clock), so the pump's lag does not leave the "
+        "slide trailing every ramp; 0 = no lead (the PID makes up the lag, as it can at 500 Hz)",
+    )
     valve_max_mA: float = Field(
         _VALVE_MAX_MA, gt=0.0, allow_inf_nan=False, description="full-scale current of the servo valve YB1 [mA]"
     )
@@ -547,6 +556,7 @@ class PhasedController:
         position_m: float = math.nan,
         *,
         state: PressureState | None = None,
+        ff_target_m_s: float | None = None,
     ) -> Outputs:
         """One control cycle.
 
@@ -568,6 +578,9 @@ class PhasedController:
         state : PressureState, optional
             The cycle's measured pressures; needed by a controller built with
             ``measured_pressures`` whose active terms read them.
+        ff_target_m_s : float, optional
+            Target speed the model feed-forward is computed for, if not ``target_m_s``
+            (the chain's lead over the pump's lag, ``actuators.pump_lag_s``) [m/s].
 
         Returns
         -------
@@ -594,9 +607,12 @@ class PhasedController:
             raise ValueError(f"unknown stage {stage!r}; expected one of {', '.join(STAGES)} (Stage) or None")
         if not (dt > 0.0 and dt < math.inf):
             raise ValueError(f"PhasedController.update: dt must be finite and > 0, got {dt!r}")
-        if not (_isfinite(target_m_s) and _isfinite(speed_m_s)):
+        if ff_target_m_s is None:
+            ff_target_m_s = target_m_s
+        if not (_isfinite(target_m_s) and _isfinite(speed_m_s) and _isfinite(ff_target_m_s)):
             raise ValueError(
-                f"PhasedController.update: target_m_s and speed_m_s must be finite, got {target_m_s!r}, {speed_m_s!r}"
+                "PhasedController.update: target_m_s, speed_m_s and ff_target_m_s must be finite, got "
+                f"{target_m_s!r}, {speed_m_s!r}, {ff_target_m_s!r}"
             )
         pump = stage is not Stage.BL
         self.damping_rpm_per_Pa = 0.0
@@ -623,7 +639,7 @@ class PhasedController:
                     self._hold.reset(self.outputs.pump_rpm)
                 self._hold.check_build(p_f, dt)
         out = self.outputs
-        ff = self.feedforward_for(stage, target_m_s)
+        ff = self.feedforward_for(stage, ff_target_m_s)
         lrn = self.learning
         if lrn is not None:
             if _isfinite(position_m):
