@@ -60,7 +60,7 @@ def test_the_pumps_feedforward_looks_its_lag_ahead_along_the_ramp(strokes):
     ctl = PhasedController(cfg.control)
     fa = [r for r in rows if r[0] is Stage.FA and not r[5]]
     # FA's ramp at its constant acceleration: the feed-forward's target is accel × lag ahead of the PID's
-    ramp = [r for r in fa if 0.04 < r[2] and r[3] < 0.11 and r[3] > r[2]]
+    ramp = [r for r in fa if r[2] > 0.04 and r[3] < 0.11 and r[3] > r[2]]
     assert len(ramp) >= 3
     for r in ramp:
         assert r[3] - r[2] == pytest.approx(accel * LAG, rel=1e-6)
