@@ -198,10 +198,10 @@ class _Refusing:
     def __init__(self, real, exc: Exception) -> None:
         self.real, self.exc = real, exc
 
-    def update(self, stage, target, speed, dt, position_m=float("nan"), *, state=None):
+    def update(self, stage, target, speed, dt, position_m=float("nan"), *, state=None, ff_target_m_s=None):
         if stage is not None:
             raise self.exc
-        return self.real.update(stage, target, speed, dt, position_m, state=state)
+        return self.real.update(stage, target, speed, dt, position_m, state=state, ff_target_m_s=ff_target_m_s)
 
     def end_stroke(self, completed):
         self.real.end_stroke(completed)
