@@ -239,9 +239,13 @@ class _SoftPlc:
         mine = os.sched_getaffinity(0)
         if self.args.plc_cpus:
             os.sched_setaffinity(0, self.args.plc_cpus)
+        # Each process its own seed (still one run per --seed): the answer timing is deterministic for a seed,
+        # and a respawned soft-PLC with the same one would replay the same stall sequence from its start — with
+        # seed 0 the first modelled stall comes 49 s after it, so processes that live 10 s never had one.
+        seed = self.args.seed + len(self.finals)
         try:
             proc = SoftPlcProcess.start(
-                "--seed", str(self.args.seed), "--log-level", "warning", "--s7-timing", self.args.s7_timing, port=port
+                "--seed", str(seed), "--log-level", "warning", "--s7-timing", self.args.s7_timing, port=port
             )
         finally:
             os.sched_setaffinity(0, mine)
@@ -451,6 +455,7 @@ def soak_realtime(args, data_dir: Path) -> dict:
         "recoveries": recoveries,
         "soft_plc": {
             "processes": len(plc.finals),
+            "seeds": [args.seed + i for i in range(len(plc.finals))],  # each process its own (_SoftPlc._start)
             "rss_kib": plc_rss,
             "max_lag_s": max(lags) if lags else None,
             "max_lag_s_per_process": [None if x is None else round(x, 4) for x in lags],
