@@ -321,34 +321,44 @@ def soak_realtime(args, data_dir: Path) -> dict:
             rows.append(row)
         return rows
 
-    def classify_so_far(stalls=None) -> tuple[dict, list]:
-        """The faults so far against the stalls near them (bounded work: this runs every sample)."""
-        faults = fault_rows()
-        if stalls is None:
-            stalls = probe.near([f["t_s"] + loop._t0 for f in faults])
-        near = [s.shifted(loop._t0) for s in stalls]
-        return classify_faults(faults, near, rule, cpus=probe.cpus), near
+    def classify_so_far(stalls) -> dict:
+        """The faults so far against ``stalls`` (every stall: for the end of the run)."""
+        return classify_faults(fault_rows(), [s.shifted(loop._t0) for s in stalls], rule, cpus=probe.cpus)
 
-    cache: dict = {"faults": -1, "v": None, "near": []}
+    # The provisional classification runs in this process beside the loop, every sample: each fault is
+    # classified once, when its window is surely in (the probes report within a sample), against the stalls
+    # near it alone, and the live file grows by that fault's line. Classifying every fault again at every
+    # sample (and rewriting the whole live file) grew with the run until it held the GIL for a loop
+    # exchange longer than the PLC's PC watchdog: a fault at every sample that the next sample classified.
+    settled_s = 2.0
+    live = {"rows": [], "explained": 0}
+    if args.live_json:
+        Path(args.live_json).write_text("", encoding="utf-8")
 
     def provisional_note() -> None:
-        if len(loop.stats.faults) != cache["faults"]:  # nothing to reclassify until a new fault
-            cache["faults"] = len(loop.stats.faults)
-            cache["v"], cache["near"] = classify_so_far()
-            if args.live_json:  # the raw material so far, for `soak.py classify` while the soak runs
-                live = {
-                    # only the stalls within 1 s of a fault (all a classification needs); the result has all
-                    "stalls_raw": [[x.start_s, x.end_s, x.stalled_s, x.cpu] for x in cache["near"]],
-                    "classifier_rule": {k: getattr(rule, k) for k in rule.__dataclass_fields__},
-                    "fault_classification": cache["v"]["faults"],
-                    "host_stalls": {"cpus": probe.cpus},
-                }
-                tmp = Path(args.live_json + ".tmp")
-                tmp.write_text(json.dumps(live), encoding="utf-8")
-                tmp.replace(args.live_json)
-        v = cache["v"]
+        rows = fault_rows()
+        now = loop.clock.now() - loop._t0
+        new = [r for r in rows[len(live["rows"]):] if now - r["t_s"] >= settled_s]
+        if new:
+            near = [s.shifted(loop._t0) for s in probe.near([r["t_s"] + loop._t0 for r in new])]
+            v = classify_faults(new, near, rule, cpus=probe.cpus)
+            live["rows"].extend(v["faults"])
+            live["explained"] += v["faults_explained_by_host_stall"]
+            if args.live_json:  # one line per fault (and a header first), for `soak.py classify` mid-run
+                with open(args.live_json, "a", encoding="utf-8") as fh:
+                    if fh.tell() == 0:
+                        head = {"classifier_rule": {k: getattr(rule, k) for k in rule.__dataclass_fields__},
+                                "host_stalls": {"cpus": probe.cpus}}
+                        fh.write(json.dumps(head) + "\n")
+                    for f in v["faults"]:
+                        lo, hi = f["t_s"] - 1.0, f["t_s"] + 1.0
+                        mine = [[x.start_s, x.end_s, x.stalled_s, x.cpu] for x in near
+                                if x.end_s >= lo and x.start_s <= hi]
+                        fh.write(json.dumps({"fault": f, "stalls_raw": mine}) + "\n")
+        n = len(live["rows"])
         provisional["note"] = (f"stalls {probe.count} (max {probe.max_s * 1e3:.0f} ms)  "
-                               f"explained {v['faults_explained_by_host_stall']}  unexpected {v['faults_unexpected']}")
+                               f"explained {live['explained']}  unexpected {n - live['explained']}"
+                               + (f"  (+{len(rows) - n} to classify)" if len(rows) > n else ""))
 
     lag.on_sample = provisional_note
     fault_cycles: dict[int, dict] = {}  # index in loop.stats.faults -> the cycles before it
@@ -422,7 +432,7 @@ def soak_realtime(args, data_dir: Path) -> dict:
     lags = [f.get("max_lag_s") for f in plc.finals if f.get("max_lag_s") is not None]
     t_loop0 = loop._t0
     all_stalls = probe.snapshot()  # after the run's RSS readings: every stall, for the result
-    verdict, _ = classify_so_far(all_stalls)
+    verdict = classify_so_far(all_stalls)
     traces = {e["fault"]: e.get("trace") for e in loop.writer.fault_events}  # the runtime's trace of each fault
     extra = {
         "mode": "realtime",
@@ -580,7 +590,14 @@ def reclassify(path: str) -> dict:
     """Classify the faults of a saved real-time soak JSON again, from its raw stalls (the rule may have changed)."""
     from stall_probe import Stall, summarize_stalls
 
-    d = json.loads(Path(path).read_text(encoding="utf-8"))
+    text = Path(path).read_text(encoding="utf-8")
+    try:
+        d = json.loads(text)
+    except json.JSONDecodeError:
+        # the live file (--live-json): a header line, then a line per fault with the stalls near it
+        lines = [json.loads(x) for x in text.splitlines() if x.strip()]
+        d = {**lines[0], "fault_classification": [x["fault"] for x in lines[1:]],
+             "stalls_raw": sorted({tuple(s) for x in lines[1:] for s in x["stalls_raw"]})}
     stalls = [Stall(a, b, c, cpu) for a, b, c, cpu in d["stalls_raw"]]
     known = FaultRule.__dataclass_fields__
     rule = FaultRule(**{k: v for k, v in d["classifier_rule"].items() if k in known})
@@ -652,7 +669,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sample-every-s", type=float, default=10.0,
                     help="realtime: sample the load average (and the provisional classification) every S seconds")
     ap.add_argument("--live-json", default=None, metavar="PATH",
-                    help="realtime: rewrite PATH at each sample with the stalls and faults so far (for classify)")
+                    help="realtime: append each fault, classified, with the stalls near it to PATH (JSON lines; "
+                    "for classify during or after an interrupted run)")
     ap.add_argument("--ask-plc-lag", action="store_true",
                     help="realtime: also ask the soft-PLC for its lag at each sample (perturbs it: its status call "
                     "holds its GIL ~18 ms; default: its lag only from each process's final status)")

@@ -325,3 +325,25 @@ def test_the_probe_keeps_stalls_in_a_fixed_array_and_finds_those_near_a_time():
     assert [s.start_s for s in probe.near([1.0, 9.0], margin_s=0.1)] == [1.0, 9.0]
     assert probe.near([], margin_s=1.0) == [] and probe.done == [{"cpu": 0, "event": "done", "wakes": 7}]
     assert all(s.cpu == 0 for s in probe.snapshot())
+
+
+def test_soak_classify_reads_the_live_file_back_as_the_saved_result(tmp_path):
+    """The live file (a header, then a fault per line with the gaps near it) classifies as the saved result."""
+    import soak
+
+    rule = {"period_s": T, "overrun_cycles": 10, "stale_cycles": 5, "io_timeout_s": 0.02, "watchdog_s": 0.1,
+            "window_periods": 5}
+    stalls = [[9.97, 9.999, 0.028, 0], [20.0, 20.006, 0.005, 1]]
+    faults = [{**fault(10.0), "explained": False}, {**fault(20.007), "explained": True}]
+    saved = tmp_path / "r.json"
+    saved.write_text(json.dumps({"stalls_raw": stalls, "classifier_rule": rule, "fault_classification": faults,
+                                 "host_stalls": {"cpus": [0, 1]}}))
+    live = tmp_path / "live.json"
+    lines = [{"classifier_rule": rule, "host_stalls": {"cpus": [0, 1]}}]
+    # each fault's line carries the gaps within 1 s of it (the first one both: a gap near two faults is in both)
+    lines += [{"fault": faults[0], "stalls_raw": stalls[:1]}, {"fault": faults[1], "stalls_raw": stalls}]
+    live.write_text("".join(json.dumps(x) + "\n" for x in lines))
+    a, b = soak.reclassify(str(saved)), soak.reclassify(str(live))
+    assert [r["explained"] for r in b["fault_classification"]] == [True, False]
+    assert a["fault_classification"] == b["fault_classification"]
+    assert b["host_stalls"]["count"] == 2  # the gap listed twice counts once
