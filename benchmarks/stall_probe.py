@@ -417,7 +417,8 @@ class StallProbe:
         probe's bookkeeping must not grow with the stalls it records (one
         object per stall did: ≈ 1 KiB per stall of RSS high-water with the
         10 s provisional classification, +4.9 % in a 30-minute soak of 3,752
-        stalls).
+        stalls).  2²⁰ rows (32 MiB mapped, paged in as written): a 30-minute soak
+        on a busy 2-vCPU guest records ≈ 320,000.
 
     Attributes
     ----------
@@ -428,7 +429,7 @@ class StallProbe:
     """
 
     def __init__(self, fifo: int = 0, cpus: Iterable[int] | None = None, threshold_s: float = 0.0005,
-                 sleep_s: float = 0.001, capacity: int = 1 << 18) -> None:
+                 sleep_s: float = 0.001, capacity: int = 1 << 20) -> None:
         import numpy as np
 
         self.fifo, self.threshold_s, self.sleep_s = fifo, threshold_s, sleep_s
