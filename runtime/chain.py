@@ -359,7 +359,10 @@ class ControlChain:
             return
         h = self.config.plc.heartbeat_period_s
         accel = (self.profile.target(stage, pos + self.speed_m_s * h, t_ramp + h) - target) / h
-        accel_ff = (self.profile.target(stage, pos_ff + self.speed_m_s * h, t_ff + h) - target_ff) / h
+        if t_ff == t_ramp:  # no lead over the pump's lag: the same point
+            accel_ff = accel
+        else:
+            accel_ff = (self.profile.target(stage, pos_ff + self.speed_m_s * h, t_ff + h) - target_ff) / h
         cs = control_stage(stage)
         ff = self.controller.feedforward_for
         rate = (ff(cs, target_ff + accel_ff * h) - ff(cs, target_ff)) / h
