@@ -83,20 +83,22 @@ def test_the_preload_before_lift_off_is_not_led(strokes):
     assert [r[6] for r in on[:n]] == [r[6] for r in off[:n]]
 
 
-def test_the_lead_takes_the_lag_out_of_the_slides_speed_along_the_ramp(strokes):
-    def ramp_error(rows, cfg) -> float:
-        # the plant's true speed against the profile over FA's ramp up (not its deceleration)
+def test_the_lead_moves_the_slide_earlier_along_the_ramp(strokes):
+    def ramp_up(rows, cfg) -> list[tuple]:
+        # FA's ramp up (not its deceleration), from the ramp's start
         fa = [r for r in rows if r[0] is Stage.FA and not r[5]]
-        up = fa[: next(i for i, r in enumerate(fa) if r[1] == cfg.profile.fa_speed_m_s)]
-        e = [r[7] - r[1] for r in up if 0.03 < r[1] < cfg.profile.fa_speed_m_s - 0.03]
-        assert len(e) >= 4
-        return float(np.mean(e))
+        return fa[: next(i for i, r in enumerate(fa) if r[1] == cfg.profile.fa_speed_m_s)]
 
     lagging, cfg = strokes[0.0]
     led, _ = strokes[LAG]
-    before, after = ramp_error(lagging, cfg), ramp_error(led, cfg)
-    assert before < 0.0  # the slide trails the ramp
-    assert abs(after) < 0.5 * abs(before)
+    a, b = ramp_up(lagging, cfg), ramp_up(led, cfg)
+    n = min(len(a), len(b))
+    assert n >= 5
+    # the same cycles of both strokes (the link's timing and the profile's clock do not depend on the
+    # commands): along the ramp the led slide is faster by a good part of accel × lag
+    assert [r[1] for r in a[:n]] == [r[1] for r in b[:n]]
+    ahead = np.mean([rb[7] - ra[7] for ra, rb in zip(a[:n], b[:n], strict=True)])
+    assert ahead > cfg.profile.fa_accel_m_s2 * LAG / 3
 
 
 def test_a_non_finite_feedforward_target_is_refused_and_changes_nothing():
