@@ -13,7 +13,7 @@ PRESET = Path(__file__).resolve().parents[2] / "config" / "presets" / "s7-1200.t
 STROKES = 14
 
 
-def test_a_long_cycle_in_fas_deceleration_does_not_wind_the_speed_loop_into_dt(tmp_path):
+def test_a_long_cycle_in_fas_deceleration_does_not_wind_the_speed_loop_into_dt(tmp_path, run_strokes):
     """Seed 1 of the busy timing stalls an exchange for 60 ms as FA's deceleration begins (stroke 13).
 
     The pressure terms then swing the pump command into its limits for a few cycles; the speed loop's
@@ -35,13 +35,6 @@ def test_a_long_cycle_in_fas_deceleration_does_not_wind_the_speed_loop_into_dt(t
         last[0] = t
 
     loop.observer = observe
-    sim.set_inputs(cycle_start=False)
-    loop.start()
-    for _ in range(5):
-        loop.tick()
-    sim.set_inputs(cycle_start=True)
-    while loop.stats.strokes < STROKES and not loop.stats.faults and loop.stats.cycles < 200 * STROKES * 4:
-        loop.tick()
-    loop.stop()
+    run_strokes(sim, loop, STROKES, max_cycles=800 * STROKES)
     assert longest[0] > 0.05  # the busy timing did stall a cycle in FA (else this proves nothing)
     assert loop.stats.faults == [] and loop.stats.strokes == STROKES

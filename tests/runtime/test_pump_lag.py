@@ -19,7 +19,7 @@ PRESET = Path(__file__).resolve().parents[2] / "config" / "presets" / "s7-1200.t
 LAG = 0.005
 
 
-def _stroke(tmp_path, lag_s: float) -> list[tuple]:
+def _stroke(tmp_path, lag_s: float, run_strokes) -> list[tuple]:
     """One lockstep stroke of the s7-1200 preset on its timing with ``pump_lag_s``; a row per cycle."""
     d = load_config(PRESET).model_dump()
     d["telemetry"]["data_dir"] = str(tmp_path)
@@ -37,21 +37,14 @@ def _stroke(tmp_path, lag_s: float) -> list[tuple]:
         ))
 
     loop.observer = observe
-    sim.set_inputs(cycle_start=False)
-    loop.start()
-    for _ in range(5):
-        loop.tick()
-    sim.set_inputs(cycle_start=True)
-    while loop.stats.strokes < 1 and len(rows) < 2000:
-        loop.tick()
-    loop.stop()
+    run_strokes(sim, loop, 1, max_cycles=2000)
     assert loop.stats.strokes == 1 and not loop.stats.faults
     return rows, cfg
 
 
 @pytest.fixture(scope="module")
-def strokes(tmp_path_factory):
-    return {lag: _stroke(tmp_path_factory.mktemp(f"lag{lag}"), lag) for lag in (0.0, LAG)}
+def strokes(tmp_path_factory, run_strokes):
+    return {lag: _stroke(tmp_path_factory.mktemp(f"lag{lag}"), lag, run_strokes) for lag in (0.0, LAG)}
 
 
 def test_the_pumps_feedforward_looks_its_lag_ahead_along_the_ramp(strokes):
