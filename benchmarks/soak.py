@@ -228,6 +228,7 @@ class _SoftPlc:
     def __init__(self, args) -> None:
         self.args = args
         self.finals: list[dict] = []
+        self.seeds: list[int] = []  # each process's (--seed + its index)
         self.proc = self._start(port=0)
         self.host, self.port = self.proc.host, self.proc.port
 
@@ -242,7 +243,8 @@ class _SoftPlc:
         # Each process its own seed (still one run per --seed): the answer timing is deterministic for a seed,
         # and a respawned soft-PLC with the same one would replay the same stall sequence from its start — with
         # seed 0 the first modelled stall comes 49 s after it, so processes that live 10 s never had one.
-        seed = self.args.seed + len(self.finals)
+        seed = self.args.seed + len(self.seeds)
+        self.seeds.append(seed)
         try:
             proc = SoftPlcProcess.start(
                 "--seed", str(seed), "--log-level", "warning", "--s7-timing", self.args.s7_timing, port=port
@@ -330,7 +332,7 @@ def soak_realtime(args, data_dir: Path) -> dict:
     # near it alone, and the live file grows by that fault's line. Classifying every fault again at every
     # sample (and rewriting the whole live file) grew with the run until it held the GIL for a loop
     # exchange longer than the PLC's PC watchdog: a fault at every sample that the next sample classified.
-    settled_s = 2.0
+    settled_s, near_s = 2.0, 1.0  # a fault is classified this long after it, against the stalls this near it
     live = {"rows": [], "explained": 0}
     if args.live_json:
         Path(args.live_json).write_text("", encoding="utf-8")
@@ -340,18 +342,18 @@ def soak_realtime(args, data_dir: Path) -> dict:
         now = loop.clock.now() - loop._t0
         new = [r for r in rows[len(live["rows"]):] if now - r["t_s"] >= settled_s]
         if new:
-            near = [s.shifted(loop._t0) for s in probe.near([r["t_s"] + loop._t0 for r in new])]
+            near = [s.shifted(loop._t0) for s in probe.near([r["t_s"] + loop._t0 for r in new], margin_s=near_s)]
             v = classify_faults(new, near, rule, cpus=probe.cpus)
             live["rows"].extend(v["faults"])
             live["explained"] += v["faults_explained_by_host_stall"]
             if args.live_json:  # one line per fault (and a header first), for `soak.py classify` mid-run
                 with open(args.live_json, "a", encoding="utf-8") as fh:
                     if fh.tell() == 0:
-                        head = {"classifier_rule": {k: getattr(rule, k) for k in rule.__dataclass_fields__},
+                        head = {"classifier_rule": dataclasses.asdict(rule),
                                 "host_stalls": {"cpus": probe.cpus}}
                         fh.write(json.dumps(head) + "\n")
                     for f in v["faults"]:
-                        lo, hi = f["t_s"] - 1.0, f["t_s"] + 1.0
+                        lo, hi = f["t_s"] - near_s, f["t_s"] + near_s
                         mine = [[x.start_s, x.end_s, x.stalled_s, x.cpu] for x in near
                                 if x.end_s >= lo and x.start_s <= hi]
                         fh.write(json.dumps({"fault": f, "stalls_raw": mine}) + "\n")
@@ -458,14 +460,14 @@ def soak_realtime(args, data_dir: Path) -> dict:
         "fault_classification": [{**f, "cycles_before": fault_cycles.get(i), "trace": traces.get(i + 1)}
                                  for i, f in enumerate(verdict["faults"])],
         "stopped_early_by_signal": stop_signal[0] if stop_signal else None,
-        "classifier_rule": {k: getattr(rule, k) for k in rule.__dataclass_fields__},
+        "classifier_rule": dataclasses.asdict(rule),
         "host_stalls": probe.summary(t_loop0),
         "stalls_raw": [[round(x.start_s - t_loop0, 5), round(x.end_s - t_loop0, 5), round(x.stalled_s, 5), x.cpu]
                        for x in all_stalls],
         "recoveries": recoveries,
         "soft_plc": {
             "processes": len(plc.finals),
-            "seeds": [args.seed + i for i in range(len(plc.finals))],  # each process its own (_SoftPlc._start)
+            "seeds": plc.seeds,
             "rss_kib": plc_rss,
             "max_lag_s": max(lags) if lags else None,
             "max_lag_s_per_process": [None if x is None else round(x, 4) for x in lags],

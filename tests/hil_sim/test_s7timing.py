@@ -216,3 +216,20 @@ def test_sim_serve_refuses_an_unknown_timing():
         timeout=60,
     )
     assert r.returncode == 2 and "s7-300" in r.stderr and "neither a preset" in r.stderr
+
+
+@pytest.mark.parametrize("command", [("sim", "serve"), ("bench",)], ids=" ".join)
+def test_the_s7_timing_help_names_every_builtin_preset(command):
+    """The help lists the presets by hand (the CLI does not import the schema to stay fast): it must list them all."""
+    import argparse
+    import re
+
+    from fbpress.runtime.cli import build_parser
+
+    parser, _ = build_parser()
+    for name in command:
+        sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        parser = sub.choices[name]
+    (action,) = [a for a in parser._actions if "--s7-timing" in a.option_strings]
+    listed = re.search(r"a preset \(([^;]+);", action.help).group(1).split(", ")
+    assert sorted(listed) == sorted(BUILTIN_PRESETS) and len(set(listed)) == len(listed)
