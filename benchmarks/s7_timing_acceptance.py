@@ -2,7 +2,7 @@
 
 Runs ``fbpress bench --controller pid`` twice with the same strokes and seed — once on ``--s7-timing
 ideal`` with the built-in defaults (500 Hz), once on ``--s7-timing TIMING`` with ``--config`` (default
-``config/presets/s7-1200.toml``) — and prints both rows, their ratios and the limits the S7-timing
+``runtime/presets/s7-1200.toml``) — and prints both rows, their ratios and the limits the S7-timing
 issue sets (FA ≤ 2×, DT ≤ 1.0 mm/s, BL_load and FR ≤ 1.3× the ideal figure). Run from the repo root::
 
     python benchmarks/s7_timing_acceptance.py [--strokes 20] [--timing s7-1200] [--config C] [--realtime]
@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--strokes", type=int, default=20)
     ap.add_argument("--timing", default="s7-1200")
-    ap.add_argument("--config", type=Path, default=ROOT / "config" / "presets" / "s7-1200.toml")
+    ap.add_argument("--config", type=Path, default=ROOT / "runtime" / "presets" / "s7-1200.toml")
     ap.add_argument("--seeds", default="0")
     ap.add_argument("--realtime", action="store_true", help="the soft-PLC in its own process, on the wall clock")
     ap.add_argument("--json", metavar="OUT")

@@ -651,7 +651,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", default=None, help="runtime TOML (default: built-in defaults)")
     ap.add_argument("--s7-timing", default="ideal", metavar="PRESET|FILE",
                     help="how the soft-PLC answers S7 reads and writes, as fbpress bench --s7-timing (default ideal); "
-                    "with a slow link the config needs loop.rate_hz = 'auto' (config/presets/s7-1200.toml)"),
+                    "with a slow link the config needs loop.rate_hz = 'auto' (runtime/presets/s7-1200.toml)"),
     ap.add_argument("--data-dir", default=None, help="trace directory (default: a temporary one, removed)")
     ap.add_argument("--report-every", type=int, default=500, help="lockstep: progress line every N strokes")
     ap.add_argument("--report-every-s", type=float, default=60.0, help="realtime: progress line every S seconds")

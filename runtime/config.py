@@ -245,6 +245,23 @@ def load_config(path: str | Path | None = None) -> PressConfig:
     return parse_config(data, str(Path(path)))
 
 
+RUNTIME_PRESETS = ("s7-1200",)
+"""The runtime settings shipped with the package (``runtime/presets/NAME.toml``, partial TOML over the defaults)."""
+
+
+def preset_path(name: str) -> Path:
+    """The file of a shipped runtime preset (:data:`RUNTIME_PRESETS`), for :func:`load_config` or to copy.
+
+    Raises
+    ------
+    ConfigError
+        ``name`` is not a shipped preset (the message lists them).
+    """
+    if name not in RUNTIME_PRESETS:
+        raise ConfigError([f"runtime preset {name!r}: not one of {', '.join(RUNTIME_PRESETS)}"])
+    return Path(__file__).resolve().parent / "presets" / f"{name}.toml"
+
+
 def config_digest(config: PressConfig) -> bytes:
     """SHA-256 of the config's canonical JSON (every key, defaults included): which config a service runs.
 

@@ -13,9 +13,9 @@ from pathlib import Path
 
 _CONTROLLER_CHOICES = ("open-loop", "pid", "fuzzy", "prebuild", "supply", "ilc", "best", "paper", "all")
 
-DEFAULT_S7_TIMING = "ideal"
+DEFAULT_S7_TIMING = "s7-1200"
 """The bench's S7 answer timing when ``--s7-timing`` is not given (also ``BenchOptions.s7_timing``'s default):
-``ideal`` until the runtime carries an S7-1200's timing; then this one line becomes ``"s7-1200"``."""
+the PLC the runtime is made for."""
 
 
 def _bounded(kind: type, lo: float, hi: float, what: str):
@@ -213,8 +213,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="part file merged over the plant (config/parts/*.toml; repeatable)",
     )
     p.add_argument("--config", metavar="FILE", action="append",
-                   help="runtime TOML (default: built-in, = config/press.toml); repeat it to run the same bench "
-                   "once per config and print them side by side (OUT/<config name>/ each)")
+                   help="runtime TOML (default: the runtime preset s7-1200, runtime/presets/s7-1200.toml, on any "
+                   "--s7-timing but ideal; the built-in defaults, = config/press.toml, on ideal); repeat it to run "
+                   "the same bench once per config and print them side by side (OUT/<config name>/ each)")
     p.add_argument("--out", metavar="DIR", default="bench-out", help="output directory (default ./bench-out)")
     p.add_argument("--json", action="store_true", help="print the JSON document on stdout (summary on stderr)")
     p.add_argument("--seed", type=int, default=0, help="plant sensor-noise seed (default 0)")

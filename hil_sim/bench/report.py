@@ -676,7 +676,7 @@ def summary(doc: dict[str, Any]) -> str:
     head = f"{'':<11}" + "".join(f"{k:>10}" for k in keys) + f"{'strokes':>9}{'faults':>7}"
     out = [
         f"fbpress bench: {b['mode']}, S7 timing {_timing(doc)}, {b['strokes_requested']} stroke(s) per controller, "
-        f"plant {b['plant']}, {b['wall_s']:.1f} s",
+        f"plant {b['plant']}, runtime config {b['config']}, {b['wall_s']:.1f} s",
         "",
         "rms speed error on the plant's true speed, mm/s",
         head,

@@ -62,7 +62,7 @@ class BenchOptions:
         Part files (``config/parts/*.toml``) merged over the plant, in order;
         the merged plant is written to ``plant-merged.toml`` in ``out`` and run.
     config : Path, optional
-        Runtime TOML; None = built-in defaults (identical to ``config/press.toml``).
+        Runtime TOML; None = the one that fits ``s7_timing`` (:func:`default_config`).
     out : Path
         Output directory (created).
     seed : int
@@ -87,6 +87,33 @@ class BenchOptions:
     progress: bool = True
     plots: bool = True
     s7_timing: str = DEFAULT_S7_TIMING
+
+
+def default_config(s7_timing: str) -> Path | None:
+    """The runtime config the bench runs when none is given, for the link it runs on.
+
+    On the ideal link the built-in defaults (500 Hz; None); on any other — a preset or a
+    probed PLC — the runtime preset ``s7-1200`` (``rate_hz = "auto"``: the rate the measured link
+    carries, and what hides its delay). The defaults' 2 ms period fits no S7 link (the runtime
+    refuses it, naming ``loop.rate_hz``).
+    """
+    from fbpress.runtime.config import preset_path
+
+    return None if s7_timing == "ideal" else preset_path("s7-1200")
+
+
+def _config_path(opts: BenchOptions) -> Path | None:
+    return opts.config if opts.config is not None else default_config(opts.s7_timing)
+
+
+def _config_label(opts: BenchOptions) -> str:
+    """What the report names as the config: the file given, or the default and why it was chosen."""
+    if opts.config is not None:
+        return str(opts.config)
+    path = default_config(opts.s7_timing)
+    if path is None:
+        return "built-in defaults (= config/press.toml)"
+    return f"runtime preset {path.stem} (runtime/presets/{path.name}; the default on --s7-timing {opts.s7_timing})"
 
 
 def _merged_plant(opts: BenchOptions) -> Path:
@@ -118,7 +145,7 @@ def _validate(opts: BenchOptions):
     if opts.mode not in ("lockstep", "realtime"):
         raise BenchError(f"mode: must be lockstep or realtime, got {opts.mode!r}")
     try:
-        config = load_config(opts.config)
+        config = load_config(_config_path(opts))
     except ConfigError as exc:
         raise BenchError(f"--config: {exc}") from None
     try:
@@ -239,7 +266,7 @@ def run_bench(opts: BenchOptions, *, log=None) -> dict[str, Any]:
         "plant": (str(opts.plant) if opts.plant else "built-in defaults (= config/plant.toml)")
         + (f" + part {', '.join(map(str, opts.parts))} (merged: {plant})" if opts.parts else ""),
         "parts": [str(p) for p in opts.parts],
-        "config": str(opts.config) if opts.config else "built-in defaults (= config/press.toml)",
+        "config": _config_label(opts),
         "seed": opts.seed,
         "s7_timing": opts.s7_timing,
         "wall_s": wall,

@@ -6,12 +6,11 @@ import itertools
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from fbpress.runtime.config import PressConfig
+from fbpress.runtime.config import PressConfig, preset_path
 from fbpress.runtime.loop import ControlLoop
 from fbpress.runtime.stroke.stages import Stage
 
@@ -94,7 +93,7 @@ def test_fbpress_run_records_n_strokes_against_sim_serve_auto_cycle(tmp_path, so
     # as on the press: the soft-PLC answers as an S7-1200 does and the service runs the preset made for
     # that link, with its own supervision (the loop measures the link and picks its rate)
     host, port, proc = soft_plc_factory("--auto-cycle", "--pause", "0.3", "--watchdog", "0.5", "--s7-timing", "s7-1200")
-    preset = load_config(Path(__file__).parents[2] / "config" / "presets" / "s7-1200.toml")
+    preset = load_config(preset_path("s7-1200"))
     cfg = rig_config(preset, tmp_path / "data", host=host, port=port)
     cfg = as_production_service(cfg)  # SCHED_FIFO where allowed, as systemd runs it
     conf = write_service_config(cfg, tmp_path / "press.toml")

@@ -52,7 +52,11 @@ def test_json_has_the_documented_shape(bench):
                 assert set(METRICS) <= set(c[block][k])
                 assert all(_is_num_or_none(c[block][k][m]) for m in METRICS)
     assert set(doc["loop"]) >= {"rate_hz", "late_cycle_pct", "compute_p99_us"}
-    assert doc["loop"]["rate_hz"] == pytest.approx(500.0, rel=1e-6)  # lockstep: exact deadlines
+    # the default link (s7-1200) with its preset's rate_hz = "auto": the rate the link carries, below the
+    # ceiling; lockstep keeps exact deadlines, so every cycle made one exchange
+    assert doc["bench"]["s7_timing"] == "s7-1200" and "runtime preset s7-1200" in doc["bench"]["config"]
+    assert 50.0 < doc["loop"]["rate_hz"] < doc["loop"]["nominal_rate_hz"]
+    assert doc["loop"]["rate_hz"] == pytest.approx(doc["link"]["rate_hz"], rel=0.01)
     assert doc["loop"]["late_cycle_pct"] == 0.0
     assert doc["loop"]["compute_p99_us"] > 0
     # The file holds exactly the returned document (and is strict JSON: no NaN).
@@ -96,10 +100,14 @@ def test_trace_columns_and_content(bench):
         assert all(np.isfinite(v).all() for v in cols.values())
 
 
-def test_true_speed_is_the_plants_motion_at_the_sample(bench):
+def test_true_speed_is_the_plants_motion_at_the_sample(tmp_path):
     # The recorded true speed must be the derivative of the true motion at the same instants:
     # compare it with the difference quotient of the measured position (noise 2 µm, 2 ms steps).
-    doc, _ = bench
+    # On the ideal link: on one that takes time the sample is older than the cycle's t_s by a varying
+    # age, and a difference quotient over t_s is not the speed at the samples.
+    doc = run_bench(
+        BenchOptions(controllers=("pid",), strokes=1, out=tmp_path, progress=False, plots=False, s7_timing="ideal")
+    )
     _, cols, _ = _read_csv(Path(doc["traces"][0]))
     t, x, v = cols["t_s"], cols["position_m"], cols["speed_true_m_s"]
     dq = np.diff(x) / np.diff(t)
@@ -216,7 +224,10 @@ def test_a_faulted_stroke_is_counted_and_its_cut_window_not_measured(tmp_path):
     cfg = tmp_path / "press.toml"
     cfg.write_text("[stages.time_limit_s]\nfa_s = 0.2\n")
     doc = run_bench(
-        BenchOptions(controllers=("open-loop",), strokes=2, config=cfg, out=tmp_path / "o", progress=False, plots=False)
+        BenchOptions(
+            controllers=("open-loop",), strokes=2, config=cfg, out=tmp_path / "o", progress=False, plots=False,
+            s7_timing="ideal",  # the defaults' 500 Hz under the file: FA's 0.2 s to within a cycle
+        )
     )
     c = doc["controllers"]["open-loop"]
     outcomes = [s["outcome"] for s in c["per_stroke"]]

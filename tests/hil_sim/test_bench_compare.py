@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
-
-ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_two_configs_run_the_same_bench_side_by_side(tmp_path, capsys):
     from fbpress.runtime.cli import main
+    from fbpress.runtime.config import preset_path
 
-    shipped = ROOT / "config/press.toml"
+    shipped = preset_path("s7-1200")  # the config the default link (s7-1200) runs
     slow = tmp_path / "soft.toml"
     # same runtime, FA's proportional gain a tenth: FA must come out differently, the rest of the bench the same
     text = shipped.read_text()
@@ -25,15 +23,15 @@ def test_two_configs_run_the_same_bench_side_by_side(tmp_path, capsys):
     assert rc == 0
     cap = capsys.readouterr()
     docs = json.loads(cap.out)["configs"]
-    assert set(docs) == {"press", "soft"}
+    assert set(docs) == {"s7-1200", "soft"}
     for name in docs:
         assert (out / name / "bench.json").is_file()
         assert docs[name]["controllers"]["pid"]["strokes"] == 1
     assert docs["soft"]["bench"]["config"] == str(slow)
     fa = {n: docs[n]["controllers"]["pid"]["stages"]["FA"]["rms_error_mm_s"] for n in docs}
-    assert fa["press"] != fa["soft"]
+    assert fa["s7-1200"] != fa["soft"]
     rows = [line for line in cap.err.splitlines() if line.startswith("pid [")]
-    assert [r.split("]")[0] + "]" for r in rows] == ["pid [press]", "pid [soft]"]
+    assert [r.split("]")[0] + "]" for r in rows] == ["pid [s7-1200]", "pid [soft]"]
     assert f"{fa['soft']:.2f}" in rows[1]
 
 

@@ -8,13 +8,17 @@ runtime cannot keep its 500 Hz: the report must say so (a fault, and the exchang
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from fbpress.hil_sim.bench import cli as bench_cli
-from fbpress.hil_sim.bench.suite import BenchError, BenchOptions, run_bench
+from fbpress.hil_sim.bench.suite import BenchError, BenchOptions, default_config, run_bench
 from fbpress.hil_sim.s7timing import probe_statistics
+from fbpress.runtime.config import preset_path
 
+ROOT = Path(__file__).resolve().parents[2]
 LINK_KEYS = {"preset", "rate_hz", "read_ms_p50", "read_ms_p99", "write_ms_p50", "write_ms_p99", "samples_per_cycle"}
 
 
@@ -25,9 +29,15 @@ def _bench(tmp_path, timing: str, config=None) -> dict:
     return run_bench(opts)
 
 
-def test_the_default_timing_is_one_constant_and_it_is_ideal():
-    assert bench_cli.DEFAULT_S7_TIMING == "ideal"
+def test_the_default_timing_is_one_constant_and_it_is_s7_1200():
+    assert bench_cli.DEFAULT_S7_TIMING == "s7-1200"
     assert BenchOptions().s7_timing == bench_cli.DEFAULT_S7_TIMING
+
+
+def test_without_a_config_the_bench_runs_the_one_that_fits_the_link():
+    assert default_config("ideal") is None  # the built-in defaults, 500 Hz
+    for timing in ("s7-1200", "s7-1200-busy", "s7-1500"):
+        assert default_config(timing) == preset_path("s7-1200")
 
 
 def test_ideal_reports_every_sample_of_a_cycle_and_instant_answers(tmp_path):
@@ -47,7 +57,7 @@ def test_ideal_reports_every_sample_of_a_cycle_and_instant_answers(tmp_path):
 def test_on_an_s7_1200_link_the_runtime_refuses_500_hz_and_auto_runs(tmp_path):
     # ≈ 10 ms per exchange: the runtime measures it on connecting and refuses a 2 ms period, naming the key
     with pytest.raises(BenchError, match=r"s7-1200: the runtime refuses to start: loop\.rate_hz: 500 Hz"):
-        _bench(tmp_path / "out", "s7-1200")
+        _bench(tmp_path / "out", "s7-1200", config=ROOT / "config" / "press.toml")
     assert not (tmp_path / "out").exists()
     # rate_hz = "auto": the rate the link carries, and the link as the loop saw it
     auto = tmp_path / "auto.toml"

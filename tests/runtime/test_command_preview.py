@@ -3,17 +3,16 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import pytest
 
 from fbpress.hil_sim.lockstep import LockstepSim
-from fbpress.runtime.config import PressConfig, load_config
+from fbpress.runtime.config import PressConfig, load_config, preset_path
 from fbpress.runtime.loop import ControlLoop
 from fbpress.runtime.plc.layout import PcToPlc, decode_pc_to_plc
 from fbpress.runtime.stroke.stages import Stage
 
-PRESET = Path(__file__).resolve().parents[2] / "config" / "presets" / "s7-1200.toml"
+PRESET = preset_path("s7-1200")
 
 
 def _s7_loop(tmp_path, base: PressConfig, **keys) -> tuple[LockstepSim, ControlLoop]:

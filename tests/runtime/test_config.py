@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from fbpress.runtime.config import ConfigError, PressConfig, defaults_toml, load_config
+from fbpress.runtime.config import RUNTIME_PRESETS, ConfigError, PressConfig, defaults_toml, load_config, preset_path
 
 ROOT = Path(__file__).resolve().parents[2]
 FBPRESS = [sys.executable, "-m", "fbpress.runtime.cli"]
@@ -34,10 +34,20 @@ def test_shipped_press_toml_is_the_defaults():
     assert _same(load_config(ROOT / "config" / "press.toml").model_dump(), PressConfig().model_dump()) == []
 
 
-@pytest.mark.parametrize("path", sorted((ROOT / "config" / "presets").glob("*.toml")), ids=lambda p: p.name)
-def test_shipped_presets_load_and_differ_from_the_defaults(path):
+def test_every_preset_file_is_a_listed_preset():
+    """runtime/presets holds the shipped presets and nothing else: a file not in RUNTIME_PRESETS is unreachable."""
+    assert sorted(p.stem for p in (ROOT / "runtime" / "presets").glob("*.toml")) == sorted(RUNTIME_PRESETS)
+
+
+def test_an_unknown_preset_is_refused_with_the_known_ones():
+    with pytest.raises(ConfigError, match=r"'s7-300'.*s7-1200"):
+        preset_path("s7-300")
+
+
+@pytest.mark.parametrize("name", RUNTIME_PRESETS)
+def test_shipped_presets_load_and_differ_from_the_defaults(name):
     """A preset is a valid partial config that changes something (else it would not be shipped)."""
-    cfg = load_config(path)
+    cfg = load_config(preset_path(name))
     assert _same(cfg.model_dump(), PressConfig().model_dump()) != []
 
 

@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from fbpress.hil_sim.lockstep import LockstepSim
-from fbpress.runtime.config import PressConfig, load_config
+from fbpress.runtime.config import PressConfig, load_config, preset_path
 from fbpress.runtime.loop import ControlLoop
 from fbpress.runtime.stroke.stages import Stage
 
-PRESET = Path(__file__).resolve().parents[2] / "config" / "presets" / "s7-1200.toml"
+PRESET = preset_path("s7-1200")
 STROKES = 14
 
 

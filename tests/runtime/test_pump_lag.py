@@ -3,19 +3,18 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 from pydantic import ValidationError
 
 from fbpress.hil_sim.lockstep import LockstepSim
-from fbpress.runtime.config import PressConfig, load_config
+from fbpress.runtime.config import PressConfig, load_config, preset_path
 from fbpress.runtime.control.phased import PhasedController, PhasedPidConfig
 from fbpress.runtime.loop import ControlLoop
 from fbpress.runtime.stroke.stages import Stage
 
-PRESET = Path(__file__).resolve().parents[2] / "config" / "presets" / "s7-1200.toml"
+PRESET = preset_path("s7-1200")
 LAG = 0.005
 
 

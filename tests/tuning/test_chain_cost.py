@@ -12,14 +12,13 @@ cycle's.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from fbpress.hil_sim.lockstep import LockstepSim
 from fbpress.hil_sim.plant import PlantConfig
-from fbpress.runtime.config import PressConfig, load_config
+from fbpress.runtime.config import PressConfig, load_config, preset_path
 from fbpress.runtime.loop import ControlLoop
 from fbpress.runtime.stroke.stages import Stage
 from fbpress.tuning.tune.sim import ARM_CYCLES, StageEvaluator, reference_stroke
@@ -28,7 +27,7 @@ CASES = {"ideal": ("ideal", 500.0, "none", False), "s7-1200": ("s7-1200", "auto"
          "s7-1200-plc-damping": ("s7-1200", "auto", "feedforward", True), "s7-1200-preset": ("s7-1200",)}
 """Each run's S7 timing, ``loop.rate_hz``, ``control.preview`` (the PLC ramping the commands between blocks)
 and ``control.pressure_feedback.plc_damping`` (the PLC damping the pump on the fast pressure every scan),
-on the defaults' gains; ``s7-1200-preset``: ``config/presets/s7-1200.toml`` as shipped (those three, the
+on the defaults' gains; ``s7-1200-preset``: ``runtime/presets/s7-1200.toml`` as shipped (those three, the
 estimator's lead and the gains tuned for them)."""
 
 
@@ -42,7 +41,7 @@ def timing(case) -> str:
     return CASES[case][0]
 
 
-PRESET = Path(__file__).resolve().parents[2] / "config" / "presets" / "s7-1200.toml"
+PRESET = preset_path("s7-1200")
 
 
 @pytest.fixture(scope="module")
