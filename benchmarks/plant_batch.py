@@ -25,13 +25,14 @@ from fbpress.hil_sim.plant.backends import numba_available
 
 def _inputs(P: int, rows) -> list[PlantInputs]:
     out = []
-    for rpm, mA, pre, dec, ej in rows:
+    for rpm, mA, pre, dec, ej, forces in rows:
         u = PlantInputs.zeros(P)
         u.pump_rpm_cmd[:] = rpm
         u.valve_mA[:] = mA
         u.prefill_open[:] = pre
         u.decompress_open[:] = dec
         u.eject_enable[:] = ej
+        u.forces_cmd[:] = forces
         out.append(u)
     return out
 

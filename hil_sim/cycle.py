@@ -141,7 +141,7 @@ def run_open_loop_cycle(
     rows: list[np.ndarray] = []
     meas: list[float] = []
     seqs: list[str] = []
-    cmds: list[tuple[float, float, bool, bool, bool]] = []
+    cmds: list[tuple[float, float, bool, bool, bool, float]] = []
     j_max = prof.ff_jerk_m_s3
     wall0 = time.perf_counter()
     while seq != _DONE:
@@ -200,6 +200,8 @@ def run_open_loop_cycle(
         u.valve_mA[0] = bl_valve_mA if seq == _BL else 0.0
         u.prefill_open[0] = seq in (_FA, _DT, _FR, _DONE)
         u.decompress_open[0] = seq == _DECOMP
+        # the V-ring/counter forces are released with the decompression (and stay so for the rest of the cycle)
+        u.forces_cmd[0] = 0.0 if seq in (_DECOMP, _FR, _DONE) else 1.0
         u.eject_enable[0] = seq == _FR
         cmds.append(
             (
@@ -208,6 +210,7 @@ def run_open_loop_cycle(
                 bool(u.prefill_open[0]),
                 bool(u.decompress_open[0]),
                 bool(u.eject_enable[0]),
+                float(u.forces_cmd[0]),
             )
         )
         if seq != _DONE:
@@ -231,7 +234,8 @@ def run_open_loop_cycle(
         tr["t"] = tt
         tr["x_meas"] = np.array(meas)
         tr["stage"] = np.array(seqs)
-        tr["inputs"] = cmds  # per tick, held for n_substeps: (pump_rpm_cmd, valve_mA, prefill, decompress, eject)
+        # per tick, held for n_substeps: (pump_rpm_cmd, valve_mA, prefill, decompress, eject, forces)
+        tr["inputs"] = cmds
         tr["n_substeps"] = n_sub
         out["trace"] = tr
     return out

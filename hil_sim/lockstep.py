@@ -19,7 +19,7 @@ from typing import Any
 import structlog
 from pydantic import BaseModel
 
-from fbpress.hil_sim.plc import PlcConfig, SoftPlc
+from fbpress.hil_sim.plc import PlcConfig, SlideBalance, SoftPlc
 from fbpress.hil_sim.s7timing import IdealModel, S7TimingModel, model_for
 from fbpress.hil_sim.scenarios import ScenarioEngine, ScenarioError, as_specs, part_files
 from fbpress.runtime.plc.layout import PC_TO_PLC, PcToPlc, PlcToPc
@@ -37,6 +37,18 @@ def plant_pump_limit_rpm(config: Any) -> float | None:
         if value is not None:
             return float(value)
     return None
+
+
+def plant_slide_balance(config: Any) -> SlideBalance | None:
+    """The machine constants of the PLC's stop under load (areas, slide weight) from a plant config, or None."""
+    try:
+        return SlideBalance(
+            main_area_m2=float(config.main_cylinder.area_m2),
+            fast_area_m2=float(config.fast_cylinder.area_m2),
+            weight_N=float(config.slide.mass_kg * config.slide.gravity_m_s2),
+        )
+    except AttributeError:
+        return None
 
 
 def build_plant(
@@ -355,6 +367,7 @@ class LockstepSim:
             plc_config,
             pump_max_rpm=plant_pump_limit_rpm(plant_config) or getattr(plant, "pump_max_rpm", None),
             scenarios=self.scenarios,
+            slide=plant_slide_balance(plant_config),
         )
         self.link = LockstepLink(
             self, io_timeout_s=io_timeout_s, connect_timeout_s=connect_timeout_s, latency_s=latency_s, timing=timing

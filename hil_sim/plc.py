@@ -108,6 +108,23 @@ class PlcConfig(BaseModel):
         return self
 
 
+@dataclass(frozen=True, slots=True)
+class SlideBalance:
+    """Machine constants the stop under load needs: the net hydraulic force on the slide above its weight.
+
+    A PLC program carries them as commissioning constants; the soft-PLC takes them from the plant
+    config (:func:`fbpress.hil_sim.lockstep.plant_slide_balance`).
+    """
+
+    main_area_m2: float
+    fast_area_m2: float
+    weight_N: float
+
+    def net_N(self, main_Pa: float, fast_Pa: float) -> float:  # noqa: N802 - unit suffix
+        """Upward hydraulic force on the slide less its weight [N]: what the tool's forces hold."""
+        return main_Pa * self.main_area_m2 + fast_Pa * self.fast_area_m2 - self.weight_N
+
+
 @dataclass(slots=True)
 class OperatorInputs:
     """The operator panel and E-stop chain, as the PLC's inputs see them."""
@@ -127,6 +144,7 @@ class PlcOutputs:
     prefill_open: bool = True
     decompress_open: bool = False
     eject_enable: bool = False
+    forces_cmd: float = 1.0  #: the V-ring/counter pressure valves' setpoint, a fraction of the part's forces
 
     def write_into(self, u, i: int = 0) -> None:
         """Copy into element ``i`` of a :class:`fbpress.hil_sim.plant.PlantInputs` (arrays)."""
@@ -135,6 +153,7 @@ class PlcOutputs:
         u.prefill_open[i] = self.prefill_open
         u.decompress_open[i] = self.decompress_open
         u.eject_enable[i] = self.eject_enable
+        u.forces_cmd[i] = self.forces_cmd
 
 
 class PlantReadings(Protocol):
@@ -190,8 +209,11 @@ class SoftPlc:
         *,
         pump_max_rpm: float | None = None,
         scenarios: ScenarioEngine | None = None,
+        slide: SlideBalance | None = None,
     ) -> None:
         self.config = config or PlcConfig()
+        # without the machine's constants the stop lowers the V-ring/counter with the main pressure alone
+        self.slide = slide or SlideBalance(main_area_m2=1.0, fast_area_m2=0.0, weight_N=0.0)
         limit = self.config.pump_max_rpm if self.config.pump_max_rpm is not None else pump_max_rpm
         if limit is None or not limit > 0:
             raise ValueError("plc.pump_max_rpm: no pump limit given and none taken from the plant config")
@@ -241,6 +263,8 @@ class SoftPlc:
         self.slug_detected = False
         self._last_stage: str | None = None
         self._decompress_since: float | None = None
+        self._forces_released = False  # the V-ring/counter forces released (BL's end or a stop) until FA
+        self._decompress_net0: float | None = None  # the net force the tool held when a stop's decompression began
         self.outputs_live = False
 
     # -- operator side (any thread) -------------------------------------------
@@ -374,17 +398,25 @@ class SoftPlc:
         # (docs/soft-plc.md, "The stop"), never by what a dead PC's last block said.
         if cmd.k_fr and self._last_stage == "BL" and self._decompress_since is None and live:
             self._decompress_since = t
+            self._forces_released = True  # BL's end: the V-ring/counter go with it (re-armed in the next FA)
         if self._decompress_since is not None and (
             p_m < cfg.decompress_done_Pa or t - self._decompress_since >= cfg.decompress_timeout_s
             or not cmd.k_fr or not live
         ):
             self._decompress_since = None
         holding = not live and self.stop_stage in ("DT", "BL")
+        net_N = self.slide.net_N(p_m, float(plant.p_f[0]))
         if holding:
             # Hold the main cylinder closed, then decompress it through the metered decompression
-            # valve (its rate is set by that orifice) with the V-ring/counter release; the prefill
-            # stays shut until the PC is live again.
-            out.decompress_open = t - self._stop_since >= cfg.stop_hold_s and p_m >= cfg.decompress_done_Pa
+            # valve (its rate is set by that orifice) while the V-ring/counter follow the net force down
+            # (_forces); a decompression begun under load goes on below decompress_done_Pa for as long
+            # as main and fast cylinders together lift more than the slide's weight (released then, the
+            # tool's forces would let that excess throw the slide up). The prefill stays shut until the
+            # PC is live again.
+            out.decompress_open = t - self._stop_since >= cfg.stop_hold_s and (
+                p_m >= cfg.decompress_done_Pa
+                or (self._decompress_net0 is not None and not self._forces_released and net_N > 0.0)
+            )
             want_prefill = False
         else:
             out.decompress_open = self._decompress_since is not None or (
@@ -399,6 +431,7 @@ class SoftPlc:
         self.prefill_locked = want_prefill and not out.prefill_open and p_m >= cfg.prefill_open_max_Pa
         out.prefill_open = want_prefill and (out.prefill_open or p_m < cfg.prefill_open_max_Pa)
         out.eject_enable = cmd.k_fr and live
+        out.forces_cmd = self._forces(cmd, live, holding, out.decompress_open, net_N, t)
         if stage is not None:
             self._last_stage = stage
 
@@ -428,6 +461,42 @@ class SoftPlc:
         with self.lock_plc_to_pc:
             self.plc_to_pc[:] = self._tx
         return out
+
+    def _forces(self, cmd: PcToPlc, live: bool, holding: bool, decompressing: bool, net_N: float, t: float) -> float:
+        """The V-ring/counter valves' setpoint this scan (a fraction of the part's forces).
+
+        BL's end releases them with its decompression (and a stop that decompresses outside DT/BL);
+        the next stroke's FA re-arms them. A stop in DT or BL keeps them through its hold, then, as the
+        main cylinder decompresses, lowers them in proportion to ``net_N`` — the upward force of the main
+        and fast cylinders less the slide's weight, which is what they hold — and releases them once
+        that is gone: the slide stays in balance between the cylinders and the tool. Released at once
+        they would leave the cylinders throwing the slide up into the tool (the V-ring/counter go in
+        20 ms, 180 bar take longer); kept whole, they would push it down along the V-ring's spring.
+        """
+        if live:
+            self._decompress_net0 = None
+            if cmd.k_fa:
+                self._forces_released = False
+            return 0.0 if self._forces_released else 1.0
+        if self._forces_released:
+            return 0.0
+        if not holding:
+            if decompressing:  # a stop outside DT/BL with the main cylinder under pressure
+                self._forces_released = True
+                return 0.0
+            return 1.0
+        if decompressing:
+            if self._decompress_net0 is None:
+                self._decompress_net0 = net_N
+            net0 = self._decompress_net0
+            if net0 > 0.0 and net_N > 0.0:
+                return min(net_N / net0, 1.0)
+        elif self._decompress_net0 is None and t - self._stop_since < self.config.stop_hold_s:
+            return 1.0  # the hold
+        # decompressed (or nothing to decompress after the hold): released until the next FA
+        self._forces_released = True
+        self._decompress_net0 = None
+        return 0.0
 
     def _played(self, cmd: PcToPlc, fast_pressure_bar: float) -> tuple[float, float]:
         """The commands this scan plays: the block's, damped on the fast pressure, ramped along its preview.

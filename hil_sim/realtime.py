@@ -29,7 +29,7 @@ import structlog
 from pydantic import BaseModel
 
 from fbpress.hil_sim.autocycle import AutoCycle
-from fbpress.hil_sim.lockstep import PlantDriver, _PlantSlug, build_plant, plant_pump_limit_rpm
+from fbpress.hil_sim.lockstep import PlantDriver, _PlantSlug, build_plant, plant_pump_limit_rpm, plant_slide_balance
 from fbpress.hil_sim.plc import PlcConfig, SoftPlc
 from fbpress.hil_sim.s7server import SoftPlcServer
 from fbpress.hil_sim.s7timing import S7TimingModel, model_for
@@ -139,6 +139,7 @@ class RealtimeSim:
             plc_config,
             pump_max_rpm=plant_pump_limit_rpm(plant_config) or getattr(plant, "pump_max_rpm", None),
             scenarios=self.scenarios,
+            slide=plant_slide_balance(plant_config),
         )
         self.server = SoftPlcServer(host=host, rack=rack, slot=slot, timing=timing)
         self.server.register_db(self.plc.config.db_plc_to_pc, self.plc.plc_to_pc, self.plc.lock_plc_to_pc)

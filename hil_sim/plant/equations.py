@@ -34,7 +34,7 @@ STATE_NAMES = (
     "t_sw",  # 18 time since the last source switch, s
     "switches",  # 19 source switches since reset
     "h",  # 20 V-ring/counter force availability, 0..1
-    "released",  # 21 1 while the V-ring/counter forces are released (decompression until tool open)
+    "forces_cmd",  # 21 the V-ring/counter valves' setpoint h follows (the last input), 0..1
     "ej_timer",  # 22 remaining ejection pulse, s
     "dp_c",  # 23 Δp held by the pressure compensator, Pa
     "F_p",  # 24 process force on the slide (down) and the crown (up), N
@@ -118,7 +118,7 @@ PARAM_NAMES = (
     "K_slug",  # 72
 )
 
-INPUT_NAMES = ("pump_rpm_cmd", "valve_mA", "prefill_open", "decompress_open", "eject_enable")
+INPUT_NAMES = ("pump_rpm_cmd", "valve_mA", "prefill_open", "decompress_open", "eject_enable", "forces_cmd")
 
 # Positions used by the Python-side wrappers (the equations below use literals for speed).
 S = {name: i for i, name in enumerate(STATE_NAMES)}
@@ -311,6 +311,8 @@ def advance(st, pa, u, n: int, dt: float) -> None:
     prefill_open = u[2] > 0.5
     decompress = u[3] > 0.5
     eject_enable = u[4] > 0.5
+    # the V-ring/counter pressure valves' setpoint, a fraction of the part's forces (the PLC's output)
+    forces_cmd = min(max(u[5], 0.0), 1.0)
 
     # ---- state -------------------------------------------------------------------------
     t = st[0]
@@ -329,7 +331,6 @@ def advance(st, pa, u, n: int, dt: float) -> None:
     t_sw = st[18]
     switches = st[19]
     h = st[20]
-    released = st[21]
     ej_timer = st[22]
     dp_c = st[23]
     F_p = st[24]
@@ -448,13 +449,10 @@ def advance(st, pa, u, n: int, dt: float) -> None:
 
         # ---- process: V-ring/counter, elastic–plastic blanking, slug ---------------------
         s = x - xc - x_touch
-        if decompress:
-            released = 1.0
-        if s <= 0.0:
-            released = 0.0  # tool open: V-ring and counter re-arm for the next stroke
-            if s < -s_cl:
-                s_p = 0.0  # a fresh part is fed before the next stroke
-        h = max(h - dh, 0.0) if released > 0.5 else min(h + dh, 1.0)
+        if s < -s_cl:
+            s_p = 0.0  # a fresh part is fed before the next stroke
+        # the valves follow their setpoint along a ramp (full release or re-arm in T_h)
+        h = max(h - dh, forces_cmd) if h > forces_cmd else min(h + dh, forces_cmd)
         if s > 0.0:
             F_p, s_p = contact_force(s, s_p, h, F_RG, s_cl, K_c, F_S, t_part, xi_pk, xi_d, L_d, xi_b, L_r)
         else:
@@ -482,7 +480,7 @@ def advance(st, pa, u, n: int, dt: float) -> None:
     st[18] = t_sw
     st[19] = switches
     st[20] = h
-    st[21] = released
+    st[21] = forces_cmd
     st[22] = ej_timer
     st[23] = dp_c
     st[24] = F_p

@@ -105,4 +105,5 @@ def rest_state(cfg: PlantConfig) -> list[float]:
     st["stage"] = 1.0
     st["t_sw"] = cfg.source.min_switch_interval_s  # a switch may happen at once
     st["h"] = 1.0
+    st["forces_cmd"] = 1.0
     return [st[name] for name in STATE_NAMES]

@@ -24,16 +24,24 @@ class PlantInputs:
     prefill_open: np.ndarray  #: bool: prefill (charging) valve open (FA, DT, FR, idle); closed in BL
     decompress_open: np.ndarray  #: bool: main-cylinder decompression (at BL end)
     eject_enable: np.ndarray  #: bool: FR: the ejection pulse fires when the slide passes x_ej going down
+    #: float: the V-ring/counter pressure valves' setpoint, a fraction 0..1 of the part's forces (1 = the tool
+    #: works; the PLC releases them at BL's end and, in a stop under load, lowers them with the main pressure)
+    forces_cmd: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.forces_cmd is None:
+            self.forces_cmd = np.ones(np.shape(self.pump_rpm_cmd))
 
     @classmethod
     def zeros(cls, P: int) -> PlantInputs:
-        """Prefill open, pump stopped, valve closed, no decompression, no ejection."""
+        """Prefill open, pump stopped, valve closed, no decompression, no ejection, the V-ring/counter forces on."""
         return cls(
             pump_rpm_cmd=np.zeros(P),
             valve_mA=np.zeros(P),
             prefill_open=np.ones(P, dtype=bool),
             decompress_open=np.zeros(P, dtype=bool),
             eject_enable=np.zeros(P, dtype=bool),
+            forces_cmd=np.ones(P),
         )
 
     def row(self) -> list[float]:
@@ -55,7 +63,7 @@ class PlantInputs:
         return out
 
     def matrix(self, P: int, out: np.ndarray | None = None) -> np.ndarray:
-        """The inputs as a ``(P, 5)`` float array (:data:`INPUT_NAMES` columns); checks shape and finiteness."""
+        """The inputs as a ``(P, 6)`` float array (:data:`INPUT_NAMES` columns); checks shape and finiteness."""
         m = np.empty((P, len(INPUT_NAMES))) if out is None else out
         for j, name in enumerate(INPUT_NAMES):
             a = getattr(self, name)

@@ -30,6 +30,7 @@ class FakePlant:
             prefill_open=np.ones(1, dtype=bool),
             decompress_open=np.zeros(1, dtype=bool),
             eject_enable=np.zeros(1, dtype=bool),
+            forces_cmd=np.ones(1),
         )
 
     def reset(self) -> None:
@@ -57,6 +58,7 @@ class FakePlant:
             "prefill_open": bool(u.prefill_open[0]),
             "decompress_open": bool(u.decompress_open[0]),
             "eject_enable": bool(u.eject_enable[0]),
+            "forces_cmd": float(u.forces_cmd[0]),
         }
 
     def sensor_position_m(self) -> np.ndarray:

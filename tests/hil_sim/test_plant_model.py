@@ -94,11 +94,37 @@ def test_decompression_empties_the_main_cylinder():
     assert p.p_m[0] > 20e5
     u.valve_mA[:] = 0.0
     u.decompress_open[:] = True
+    u.forces_cmd[:] = 0.0  # the PLC releases the V-ring/counter with BL's decompression
     tr = _run(p, u, 0.3)
     # down to what holds the slide's weight, which then sinks through the decompression valve
     w = CFG.slide.mass_kg * CFG.slide.gravity_m_s2 / CFG.main_cylinder.area_m2
     assert tr[-1, 3] < 1.1 * w and tr[-1, 2] < 0.0
     assert p.force_process_N[0] == 0.0  # V-ring/counter released, elastic contact unloaded
+
+
+def test_the_vring_counter_forces_follow_their_setpoint_along_the_valves_ramp():
+    p = Plant(CFG)
+    u = PlantInputs.zeros(1)
+    u.prefill_open[:] = False
+    u.valve_mA[:] = 40.0
+    while p.x[0] < CFG.tool.touch_position_m + 0.5 * CFG.tool.clamp_travel_m:
+        p.step(u, 10)
+    u.valve_mA[:] = 0.0  # YB1 closed: the main cylinder holds the slide where it is
+    _run(p, u, 0.05)
+    assert p.state("h")[0] == 1.0
+    ramp = CFG.tool.vring_counter_ramp_s
+    u.forces_cmd[:] = 0.4
+    _run(p, u, 0.25 * ramp, every=1)
+    assert p.state("h")[0] == pytest.approx(0.75, abs=0.01)  # a ramp, not a step
+    _run(p, u, ramp, every=1)
+    assert p.state("h")[0] == pytest.approx(0.4)  # and it stops at the setpoint
+    u.forces_cmd[:] = 1.0
+    _run(p, u, ramp, every=1)
+    assert p.state("h")[0] == pytest.approx(1.0)
+    # out of range is the valve's range, 0..1
+    u.forces_cmd[:] = -3.0
+    _run(p, u, 1.5 * ramp, every=1)
+    assert p.state("h")[0] == 0.0
 
 
 def test_slug_is_felt_before_the_tool_closes():
@@ -220,12 +246,13 @@ def test_readings_are_read_only_snapshots():
 def _replay(plant: Plant, rows, n_sub: int):
     u = PlantInputs.zeros(plant.P)
     snaps = []
-    for rpm, mA, pre, dec, ej in rows:
+    for rpm, mA, pre, dec, ej, forces in rows:
         u.pump_rpm_cmd[:] = rpm
         u.valve_mA[:] = mA
         u.prefill_open[:] = pre
         u.decompress_open[:] = dec
         u.eject_enable[:] = ej
+        u.forces_cmd[:] = forces
         plant.step(u, n_sub)
         snaps.append(plant.snapshot())
     return np.array(snaps)

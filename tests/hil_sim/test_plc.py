@@ -7,7 +7,7 @@ import math
 import pytest
 
 from fbpress.hil_sim.lockstep import LockstepSim
-from fbpress.hil_sim.plc import PlcConfig, SoftPlc
+from fbpress.hil_sim.plc import PlcConfig, SlideBalance, SoftPlc
 from fbpress.runtime.plc.layout import PcToPlc
 
 PERIOD = 2e-3  # the runtime's default 500 Hz
@@ -291,8 +291,12 @@ def test_the_prefill_opens_only_below_its_interlock_pressure_whatever_the_bits(f
     assert fake_plant.last_inputs["prefill_open"]
 
 
+SLIDE = SlideBalance(main_area_m2=0.48, fast_area_m2=0.0245, weight_N=147e3)  # the default plant's
+
+
 def test_a_stop_in_bl_holds_the_main_cylinder_then_decompresses_it_and_keeps_the_prefill_shut(fake_sim, fake_plant):
     cfg = fake_sim.plc.config
+    fake_sim.plc.slide = SLIDE
     pc = FakePc(fake_sim, k_bl=True, valve_current_mA=20.0)
     pc.run(0.05)
     fake_plant.p_m[0] = 150e5
@@ -304,6 +308,60 @@ def test_a_stop_in_bl_holds_the_main_cylinder_then_decompresses_it_and_keeps_the
     fake_plant.p_m[0] = 0.5 * cfg.decompress_done_Pa
     pc.run(0.01)
     assert not fake_plant.last_inputs["decompress_open"] and not fake_plant.last_inputs["prefill_open"]
+
+
+def test_the_vring_counter_are_released_with_bls_decompression_and_rearmed_in_the_next_fa(fake_sim, fake_plant):
+    pc = FakePc(fake_sim, k_bl=True)
+    fake_plant.p_m[0] = 200e5
+    pc.run(0.01)
+    assert fake_plant.last_inputs["forces_cmd"] == 1.0, "the tool works in BL"
+    pc.run(0.01, k_bl=False, k_fr=True)
+    assert fake_plant.last_inputs["decompress_open"] and fake_plant.last_inputs["forces_cmd"] == 0.0
+    fake_plant.p_m[0] = 0.0
+    pc.run(0.05)
+    assert fake_plant.last_inputs["forces_cmd"] == 0.0, "released for the rest of the stroke"
+    pc.run(0.01, k_fr=False)
+    assert fake_plant.last_inputs["forces_cmd"] == 0.0
+    pc.run(0.004, k_fa=True)
+    assert fake_plant.last_inputs["forces_cmd"] == 1.0, "the next stroke's FA re-arms them"
+
+
+def test_a_stop_under_load_lowers_the_vring_counter_with_the_net_force_then_releases(fake_sim, fake_plant):
+    cfg = fake_sim.plc.config
+    fake_sim.plc.slide = SLIDE
+    pc = FakePc(fake_sim, k_bl=True, valve_current_mA=20.0)
+    fake_plant.p_m[0], fake_plant.p_f[0] = 160e5, 40e5
+    pc.run(0.05)
+    pc.run(cfg.stop_hold_s - 0.004, controller_active=False)
+    u = fake_plant.last_inputs
+    assert not u["decompress_open"] and u["forces_cmd"] == 1.0, "the hold keeps every force"
+    pc.run(0.006)
+    assert fake_plant.last_inputs["decompress_open"] and fake_plant.last_inputs["forces_cmd"] == 1.0
+    net0 = SLIDE.net_N(160e5, 40e5)
+    # the decompression: the forces follow what they hold, main and fast cylinders less the weight, down;
+    # below decompress_done_Pa it goes on while the cylinders still lift more than the weight
+    for p in (120e5, 40e5, 8e5, 0.5 * cfg.decompress_done_Pa):
+        fake_plant.p_m[0] = p
+        pc.run(0.002)
+        assert fake_plant.last_inputs["decompress_open"]
+        assert fake_plant.last_inputs["forces_cmd"] == pytest.approx(SLIDE.net_N(p, 40e5) / net0)
+    fake_plant.p_m[0] = 0.5e5  # the cylinders now lift less than the slide weighs: nothing left to hold
+    pc.run(0.004)
+    assert SLIDE.net_N(0.5e5, 40e5) < 0.0
+    assert not fake_plant.last_inputs["decompress_open"] and fake_plant.last_inputs["forces_cmd"] == 0.0
+    fake_plant.p_m[0] = 20e5  # released until the next FA, whatever the main pressure does
+    pc.run(0.01)
+    assert fake_plant.last_inputs["forces_cmd"] == 0.0
+
+
+def test_a_stop_with_nothing_to_decompress_releases_after_the_hold(fake_sim, fake_plant):
+    cfg = fake_sim.plc.config
+    pc = FakePc(fake_sim, k_dt=True)
+    pc.run(0.02)
+    pc.run(cfg.stop_hold_s - 0.004, controller_active=False)
+    assert fake_plant.last_inputs["forces_cmd"] == 1.0
+    pc.run(0.008)
+    assert not fake_plant.last_inputs["decompress_open"] and fake_plant.last_inputs["forces_cmd"] == 0.0
 
 
 def test_the_pump_is_capped_near_the_tool_whoever_commands(fake_sim, fake_plant):

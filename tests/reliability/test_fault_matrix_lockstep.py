@@ -26,18 +26,8 @@ CASE_NAMES = [
     "overrun", "disk-full", "bad-reload", "sigterm", "sigkill",
 ]
 
-_VRING = (
-    "the stop 0.1 s into BL, at contact (≈ 10 mm/s, main 30 bar), holds the slide, then the decompression "
-    "releases the V-ring/counter forces over 20 ms while the main pressure still pushes: the slide springs up "
-    "0.7 mm at ≈ 54 mm/s (limit 30). The plant releases them with the decompression valve "
-    "(hil_sim/plant/equations.py, 'process'); ramping the release with the main pressure needs it as a PLC "
-    "output of its own (hil_sim/plc.py, docs/reliability.md 'What the stop does not prevent')"
-)
 KNOWN: dict[str, dict[str, str]] = {
     "stop": {
-        "sensor-nan": _VRING,
-        "sensor-spike": _VRING,
-        "sensor-range": _VRING,
         "estop-FR": (
             "FR at −194 mm/s: the PLC's pump ramp stops the slide on the fast cylinders' oil in ≈ 24 ms (p_f 40 → "
             "123 bar), overshooting to −197 mm/s in the first ms (1.7 %, the check allows 1 %), then the column "

@@ -80,6 +80,7 @@ class KinematicPlant:
             prefill_open=np.ones(1, dtype=bool),
             decompress_open=np.zeros(1, dtype=bool),
             eject_enable=np.zeros(1, dtype=bool),
+            forces_cmd=np.ones(1),
         )
 
     def reset(self) -> None:

@@ -114,6 +114,7 @@ def test_outputs_equal_the_soft_plc_for_three_presses_with_their_own_inputs(seed
             assert out.prefill_open == bool(pop.prefill_open[i]), (k, i)
             assert out.decompress_open == bool(pop.decompress_open[i]), (k, i)
             assert out.eject_enable == bool(pop.eject_enable[i]), (k, i)
+            assert out.forces_cmd == pop.forces_cmd[i], (k, i)
             n_decompress += out.decompress_open
     assert n_decompress > 0  # the scenarios did exercise the decompression
 

@@ -59,6 +59,8 @@ class PopulationPlc:
         ``(P,)`` float outputs of the last scan.
     prefill_open, decompress_open, eject_enable : numpy.ndarray
         ``(P,)`` bool outputs of the last scan.
+    forces_cmd : numpy.ndarray
+        ``(P,)`` the V-ring/counter setpoint (1, or 0 from BL's decompression to the next FA).
     """
 
     def __init__(self, P: int, config: PlcConfig | None = None, *, pump_max_rpm: float | None = None) -> None:
@@ -73,6 +75,7 @@ class PopulationPlc:
         self.prefill_open = np.ones(self.P, dtype=bool)
         self.decompress_open = np.zeros(self.P, dtype=bool)
         self.eject_enable = np.zeros(self.P, dtype=bool)
+        self.forces_cmd = np.ones(self.P)
         self.decompress_since = np.full(self.P, np.nan)
         self.last_stage = np.zeros(self.P, dtype=np.int8)
 
@@ -84,6 +87,7 @@ class PopulationPlc:
             "prefill_open": bool(self.prefill_open[i]),
             "decompress_open": bool(self.decompress_open[i]),
             "eject_enable": bool(self.eject_enable[i]),
+            "forces_cmd": float(self.forces_cmd[i]),
             "decompress_since": float(self.decompress_since[i]),
             "last_stage": int(self.last_stage[i]),
         }
@@ -169,4 +173,6 @@ class PopulationPlc:
         want = (ks != KS_BL) & ~self.decompress_open
         self.prefill_open = want & (self.prefill_open | (p_m < cfg.prefill_open_max_Pa))
         self.eject_enable = k_fr & active
+        # the V-ring/counter forces: released with BL's decompression, re-armed for the next stroke's FA
+        self.forces_cmd = np.where(start, 0.0, np.where(ks == KS_FA, 1.0, self.forces_cmd))
         self.last_stage = np.where(ks != KS_NONE, ks, self.last_stage).astype(np.int8)

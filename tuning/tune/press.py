@@ -30,7 +30,7 @@ import numpy as np
 from fbpress.hil_sim.lockstep import plant_pump_limit_rpm
 from fbpress.hil_sim.plant import Plant, PlantConfig
 from fbpress.hil_sim.plant.backends import NumbaBackend
-from fbpress.hil_sim.plant.equations import S
+from fbpress.hil_sim.plant.equations import INPUT_NAMES, S
 from fbpress.hil_sim.plant.params import parameter_vector, rest_state
 from fbpress.hil_sim.plant.sensor import btl7_reading
 from fbpress.hil_sim.plc import PlcConfig
@@ -122,7 +122,7 @@ class PressPopulation:
         self._noise_seed = int(noise_seed)
         self._noise = np.random.default_rng([self._noise_seed, 0]).standard_normal(_NOISE_BLOCK)
         self._be = NumbaBackend([parameter_vector(plant_config)] * self.P)
-        self._u = np.zeros((self.P, 5))
+        self._u = np.zeros((self.P, len(INPUT_NAMES)))
         self._ix, self._iv = S["x"], S["v"]
         self._ipm, self._ipf, self._ips = S["p_m"], S["p_f"], S["p_s"]
         self.reset()
@@ -225,6 +225,7 @@ class PressPopulation:
         u[:, 2] = plc.prefill_open
         u[:, 3] = plc.decompress_open
         u[:, 4] = plc.eject_enable
+        u[:, 5] = plc.forces_cmd
         for _ in range(self._samples_per_scan):
             be.advance(u, self._sample_steps, self.dt)
             self._capture(be.states[:, self._ix])
