@@ -25,7 +25,7 @@ class PlantInputs:
     decompress_open: np.ndarray  #: bool: main-cylinder decompression (at BL end)
     eject_enable: np.ndarray  #: bool: FR: the ejection pulse fires when the slide passes x_ej going down
     #: float: the V-ring/counter pressure valves' setpoint, a fraction 0..1 of the part's forces (1 = the tool
-    #: works; the PLC releases them at BL's end and, in a stop under load, lowers them with the main pressure)
+    #: works; the PLC releases them at BL's end and, in a stop under load, lowers them with the force they hold)
     forces_cmd: np.ndarray | None = None
 
     def __post_init__(self) -> None:
