@@ -190,6 +190,9 @@ class SoftPlc:
         when that is None).
     scenarios
         Fault injection engine consulted every scan (optional).
+    slide
+        The stop's machine constants (:class:`SlideBalance`, from the plant config); None (a plant
+        without a config) lowers the V-ring/counter with the main pressure alone, and says so in the log.
 
     Attributes
     ----------
@@ -212,8 +215,11 @@ class SoftPlc:
         slide: SlideBalance | None = None,
     ) -> None:
         self.config = config or PlcConfig()
-        # without the machine's constants the stop lowers the V-ring/counter with the main pressure alone
-        self.slide = slide or SlideBalance(main_area_m2=1.0, fast_area_m2=0.0, weight_N=0.0)
+        if slide is None:
+            # a plant without a config (a test double): the stop can only follow the main pressure alone
+            log.info("plc_without_slide_constants", rule="V-ring/counter follow the main pressure in a stop")
+            slide = SlideBalance(main_area_m2=1.0, fast_area_m2=0.0, weight_N=0.0)
+        self.slide = slide
         limit = self.config.pump_max_rpm if self.config.pump_max_rpm is not None else pump_max_rpm
         if limit is None or not limit > 0:
             raise ValueError("plc.pump_max_rpm: no pump limit given and none taken from the plant config")
