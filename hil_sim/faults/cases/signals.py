@@ -115,6 +115,25 @@ def _first_run_records(ctx: Ctx, rig, out: Outcome, expected: int, before: Trace
         out.notes.append(f"stroke(s) {before.missing} completed but had no trace when the service ended")
 
 
+def _service_state(last, svc) -> str:
+    """What the service was doing when a wait ran out: its block's stage, fault and strokes, its last moves."""
+    if last is None:
+        return "no block read from the PLC"
+    pc = last.pc
+    stage = Stage(pc.stage).name if pc.stage in Stage._value2member_map_ else pc.stage
+    fault = FaultCode(pc.fault_code).name if pc.fault_code in FaultCode._value2member_map_ else pc.fault_code
+    moves = [
+        f"{e.get('source')}→{e.get('target')} ({e.get('cause')}, x {e.get('position_mm')} mm, "
+        f"v {e.get('speed_mm_s')} mm/s)"
+        for e in svc.events()
+        if e.get("event") == "stage_transition"
+    ]
+    return (
+        f"stage {stage}, fault {fault}, strokes {pc.stroke_count}, heartbeat {pc.pc_heartbeat}; "
+        f"the service's last transitions: {moves[-4:]}"
+    )
+
+
 def _signal_realtime(ctx: Ctx, sig: int) -> Outcome:
     from fbpress.hil_sim.faults.rig import _epoch, _parse_log
     from fbpress.hil_sim.faults.service import S7Monitor, ServiceProcess, as_production_service, write_service_config
@@ -145,7 +164,7 @@ def _signal_realtime(ctx: Ctx, sig: int) -> Outcome:
         if mid is None:
             last = mon.latest()
             out.prelude_failed = True
-            out.errors.append(f"never reached BL of stroke {n + 1}: last block {last.pc if last else None}")
+            out.errors.append(f"never reached BL of stroke {n + 1}: {_service_state(last, svc)}")
             return out
         time.sleep(0.2)
         pre = mon.latest()
