@@ -27,8 +27,10 @@ then a new ``cycle_start`` edge), so one fault does not end the soak.  Modes:
     docs/reliability.md).  A host-stall probe per
     CPU (:mod:`stall_probe`, ``SCHED_FIFO`` above the loop) records every
     gap of the machine; each fault is then classified as explained by a
-    measured stall or unexpected (the rule: :func:`stall_probe.fault_window`),
-    and the soft-PLC's lag is sampled every ``--plc-lag-every-s`` seconds.
+    measured stall or unexpected (the rule: :func:`stall_probe.fault_window`;
+    the soft-PLC's own stalls, from each of its processes, count too:
+    :func:`stall_probe.classify_faults`), and the soft-PLC's lag is sampled
+    every ``--plc-lag-every-s`` seconds.
 
 Usage::
 
@@ -55,7 +57,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from stall_probe import FaultRule, StallProbe, classify_faults, late_run_s
+from stall_probe import FaultRule, Stall, StallProbe, classify_faults, late_run_s
 
 from fbpress.runtime.config import PressConfig, load_config
 from fbpress.runtime.faults import FaultCode
@@ -323,9 +325,10 @@ def soak_realtime(args, data_dir: Path) -> dict:
             rows.append(row)
         return rows
 
-    def classify_so_far(stalls) -> dict:
-        """The faults so far against ``stalls`` (every stall: for the end of the run)."""
-        return classify_faults(fault_rows(), [s.shifted(loop._t0) for s in stalls], rule, cpus=probe.cpus)
+    def classify_so_far(stalls, plc_stalls=()) -> dict:
+        """The faults so far against ``stalls`` (every stall: for the end of the run) and the soft-PLC's."""
+        return classify_faults(fault_rows(), [s.shifted(loop._t0) for s in stalls], rule, cpus=probe.cpus,
+                               plc_stalls=[s.shifted(loop._t0) for s in plc_stalls])
 
     # The provisional classification runs in this process beside the loop, every sample: each fault is
     # classified once, when its window is surely in (the probes report within a sample), against the stalls
@@ -434,7 +437,9 @@ def soak_realtime(args, data_dir: Path) -> dict:
     lags = [f.get("max_lag_s") for f in plc.finals if f.get("max_lag_s") is not None]
     t_loop0 = loop._t0
     all_stalls = probe.snapshot()  # after the run's RSS readings: every stall, for the result
-    verdict = classify_so_far(all_stalls)
+    # every soft-PLC process's own stalls (its final status; the live classification has not seen them)
+    plc_stalls = [Stall(a, b, lag) for f in plc.finals for a, b, lag in f.get("lag_episodes") or ()]
+    verdict = classify_so_far(all_stalls, plc_stalls)
     traces = {e["fault"]: e.get("trace") for e in loop.writer.fault_events}  # the runtime's trace of each fault
     extra = {
         "mode": "realtime",
@@ -455,6 +460,7 @@ def soak_realtime(args, data_dir: Path) -> dict:
         "load_average": _loadavg(),
         "faults_total": verdict["faults_total"],
         "faults_explained_by_host_stall": verdict["faults_explained_by_host_stall"],
+        "faults_explained_by_soft_plc_stall": verdict["faults_explained_by_soft_plc_stall"],
         "faults_unexpected": verdict["faults_unexpected"],
         "unexpected_faults": verdict["unexpected"],
         "fault_classification": [{**f, "cycles_before": fault_cycles.get(i), "trace": traces.get(i + 1)}
@@ -464,6 +470,8 @@ def soak_realtime(args, data_dir: Path) -> dict:
         "host_stalls": probe.summary(t_loop0),
         "stalls_raw": [[round(x.start_s - t_loop0, 5), round(x.end_s - t_loop0, 5), round(x.stalled_s, 5), x.cpu]
                        for x in all_stalls],
+        "soft_plc_stalls_raw": [[round(x.start_s - t_loop0, 5), round(x.end_s - t_loop0, 5), round(x.stalled_s, 5)]
+                                for x in plc_stalls],
         "recoveries": recoveries,
         "soft_plc": {
             "processes": len(plc.finals),
@@ -590,7 +598,7 @@ def _recover_realtime(plc: _SoftPlc, respawn: bool) -> None:
 
 def reclassify(path: str) -> dict:
     """Classify the faults of a saved real-time soak JSON again, from its raw stalls (the rule may have changed)."""
-    from stall_probe import Stall, summarize_stalls
+    from stall_probe import summarize_stalls
 
     text = Path(path).read_text(encoding="utf-8")
     try:
@@ -601,6 +609,7 @@ def reclassify(path: str) -> dict:
         d = {**lines[0], "fault_classification": [x["fault"] for x in lines[1:]],
              "stalls_raw": sorted({tuple(s) for x in lines[1:] for s in x["stalls_raw"]})}
     stalls = [Stall(a, b, c, cpu) for a, b, c, cpu in d["stalls_raw"]]
+    plc_stalls = [Stall(a, b, c) for a, b, c in d.get("soft_plc_stalls_raw", ())]
     known = FaultRule.__dataclass_fields__
     rule = FaultRule(**{k: v for k, v in d["classifier_rule"].items() if k in known})
     faults = []
@@ -610,10 +619,11 @@ def reclassify(path: str) -> dict:
         if run is not None:
             row["late_run_s"] = round(run, 5)
         faults.append(row)
-    v = classify_faults(faults, stalls, rule, cpus=d["host_stalls"].get("cpus"))
+    v = classify_faults(faults, stalls, rule, cpus=d["host_stalls"].get("cpus"), plc_stalls=plc_stalls)
     return {
         "faults_total": v["faults_total"],
         "faults_explained_by_host_stall": v["faults_explained_by_host_stall"],
+        "faults_explained_by_soft_plc_stall": v["faults_explained_by_soft_plc_stall"],
         "faults_unexpected": v["faults_unexpected"],
         "unexpected_faults": v["unexpected"],
         "fault_classification": v["faults"],

@@ -132,6 +132,10 @@ class FaultRule:
         after a stop the probe wakes first (it has the higher priority) and
         the loop a little later, so the loop's lost time is the stop plus
         its own wake-up (0.1-0.3 ms measured), which the probes cannot see.
+    motion_after_s : float
+        How long after a stall of the soft-PLC's own process a motion fault
+        is still laid to it (:func:`classify_faults`): the motion checks
+        judge the slide over a few cycles, well under a second.
     """
 
     period_s: float
@@ -141,6 +145,7 @@ class FaultRule:
     watchdog_s: float = 0.1
     window_periods: int = 5
     resolution_s: float = 0.0005
+    motion_after_s: float = 1.0
 
 
 def fault_window(
@@ -226,9 +231,24 @@ def late_run_s(cycles_before: dict | None, t_fault_s: float, period_s: float) ->
 
 
 def classify_faults(
-    faults: Iterable[dict], stalls: Sequence[Stall], rule: FaultRule, cpus: Iterable[int] | None = None
+    faults: Iterable[dict],
+    stalls: Sequence[Stall],
+    rule: FaultRule,
+    cpus: Iterable[int] | None = None,
+    plc_stalls: Sequence[Stall] = (),
 ) -> dict:
     """Split a soak's faults into "explained by a host stall" and "unexpected" (rule: :func:`fault_window`).
+
+    The soft-PLC stands in for the PLC and the press, and its process stalls
+    on a busy host as any other does (an S7-1200 and a press never do): while
+    it stands still the PC talks to a press whose time has stopped, then
+    catches up in a burst.  Its stalls (``plc_stalls``, the process's own
+    record, :meth:`fbpress.hil_sim.realtime.RealtimeSim.lag_episodes`) count
+    as stopped time in every window of :func:`fault_window` like the probes'
+    gaps; and a fault no host stall can cause (a motion fault: the slide too
+    fast, the wrong way, off its target) is laid to the soft-PLC when its
+    process was later than ``io_timeout_s`` — later than the configuration
+    lets the PLC answer — within ``motion_after_s`` before the fault.
 
     Parameters
     ----------
@@ -244,40 +264,63 @@ def classify_faults(
         The probed CPUs (for the time stopped on every CPU at once); default:
         those with a stall in ``stalls`` — give them when ``stalls`` holds
         only the stalls near the faults.
+    plc_stalls : sequence of Stall, optional
+        The soft-PLC process's stalls on the same clock (``stalled_s``: how
+        late it was).
 
     Returns
     -------
     dict
         ``faults_total``, ``faults_explained_by_host_stall``,
-        ``faults_unexpected``, ``unexpected`` (those rows) and ``faults``:
-        each fault with ``explained``, the window, the time stopped in it on
-        any CPU and on every CPU at once (ms), and the CPUs whose probes
-        stopped in it.
+        ``faults_explained_by_soft_plc_stall`` (of those, the ones only the
+        soft-PLC's stalls explain), ``faults_unexpected``, ``unexpected``
+        (those rows) and ``faults``: each fault with ``explained``, the
+        window, the time stopped in it on any CPU and on every CPU at once
+        (ms), the CPUs whose probes stopped in it, the soft-PLC's time
+        stopped in it, and the soft-PLC's nearest stall before it.
     """
     cpus = sorted(cpus) if cpus is not None else sorted({s.cpu for s in stalls if s.cpu is not None})
+    plc_stalls = sorted(plc_stalls, key=lambda s: s.end_s)
+    ends = [s.end_s for s in plc_stalls]
     out = []
     for f in faults:
-        win = fault_window(f["name"], f["t_s"], rule, f.get("late_run_s"))
+        t = f["t_s"]
+        win = fault_window(f["name"], t, rule, f.get("late_run_s"))
         row = {**f}
+        # the soft-PLC's stalls that ended in the second before the fault (or were still running at it)
+        recent = [s for s in plc_stalls[bisect.bisect_left(ends, t - rule.motion_after_s):]
+                  if s.start_s < t + rule.period_s]
+        worst = max(recent, key=lambda s: s.stalled_s, default=None)
+        if worst is not None:
+            row["soft_plc_stall"] = {"lag_ms": round(worst.stalled_s * 1e3, 2),
+                                     "ended_before_fault_s": round(t - worst.end_s, 4)}
         if win is None:
-            row.update(explained=False, why="no host stall can cause this code")
+            late = worst is not None and worst.stalled_s >= rule.io_timeout_s
+            row.update(explained=late, by="soft-PLC" if late else None,
+                       why=None if late else "no host stall can cause this code")
         else:
             lo, hi, need = win
             inside = [s for s in stalls if s.end_s > lo and s.start_s < hi]
-            got = stopped_s(inside, lo, hi)
+            plc_in = [s for s in plc_stalls if s.end_s > lo and s.start_s < hi]
+            host = stopped_s(inside, lo, hi)
+            got = stopped_s([*inside, *plc_in], lo, hi)
+            by_host = host >= need - rule.resolution_s
             row.update(
                 explained=got >= need - rule.resolution_s,
+                by="host" if by_host else ("soft-PLC" if got >= need - rule.resolution_s else None),
                 window_s=[round(lo, 4), round(hi, 4)],
                 need_ms=round(need * 1e3, 2),
-                stopped_ms=round(got * 1e3, 2),
+                stopped_ms=round(host * 1e3, 2),
                 stopped_all_cpus_ms=round(stopped_everywhere_s(inside, lo, hi, cpus) * 1e3, 2) if cpus else None,
                 cpus=sorted({s.cpu for s in inside} - {None}),
+                soft_plc_stopped_ms=round(stopped_s(plc_in, lo, hi) * 1e3, 2),
             )
         out.append(row)
     unexpected = [r for r in out if not r["explained"]]
     return {
         "faults_total": len(out),
         "faults_explained_by_host_stall": len(out) - len(unexpected),
+        "faults_explained_by_soft_plc_stall": sum(1 for r in out if r.get("by") == "soft-PLC"),
         "faults_unexpected": len(unexpected),
         "unexpected": unexpected,
         "faults": out,

@@ -41,6 +41,7 @@ log = structlog.get_logger("fbpress.sim.realtime")
 # Longest burst (plant time) integrated without giving the GIL to the S7 handler threads.
 _MAX_BURST_S = 0.005
 _LAG_WINDOW = 120_000  # lag samples kept for percentiles (2 min at one per scan)
+_EPISODES = 65_536  # stalls of this process kept (start, end, lag): a soak's faults are judged against them
 
 
 class _ServerTransport:
@@ -171,6 +172,10 @@ class RealtimeSim:
         self._lag_n = 0
         self.max_lag_s = 0.0
         self.lag_s = 0.0
+        # every stall of this process (a wake more than two scans late), on time.monotonic(): when the plant
+        # stopped, when it had caught up, how late it was — the time the PC talked to a press that stood still
+        self._episodes = np.zeros((_EPISODES, 3))
+        self._episode_n = 0
         self.wakes = 0
         self.bursts_split = 0
         self.error: BaseException | None = None
@@ -216,6 +221,7 @@ class RealtimeSim:
             self._transport.close()
         self.server.stop()
         final = self.status()
+        final["lag_episodes"] = self.lag_episodes()
         self._thread = None
         log.info("realtime_sim_stopped", **{k: v for k, v in final.items() if not isinstance(v, dict | list)})
         return final
@@ -238,6 +244,7 @@ class RealtimeSim:
         scan_s = dt * spp
         max_burst = max(spp, round(_MAX_BURST_S / dt))
         clock = time.perf_counter
+        to_mono = time.monotonic() - clock()  # the episodes on the clock other processes share
         self._t0 = t0 = clock() - drv.t
         try:
             while not self._stop.is_set():
@@ -256,13 +263,18 @@ class RealtimeSim:
                         self.max_lag_s = lag
                     # Scans overdue by more than two: this process stalled (an S7-1200 does not), and
                     # the PC's writes could not land meanwhile; the PLC's PC watchdog must not count it.
-                    self.plc.catching_up = lag > 2.0 * scan_s
+                    self.plc.catching_up = stalled = lag > 2.0 * scan_s
+                    t_stood = t0 + drv.t
                     while drv.k < k_due and not self._stop.is_set():
                         drv.advance_to_step(min(k_due, drv.k + max_burst))
                         if drv.k < k_due:
                             self.bursts_split += 1
                             time.sleep(0)  # let the S7 handlers in during a long catch-up
                     self.plc.catching_up = False
+                    if stalled:
+                        row = self._episodes[self._episode_n % _EPISODES]
+                        row[0], row[1], row[2] = t_stood + to_mono, clock() + to_mono, lag
+                        self._episode_n += 1
                 # One wake per scan: sleep to the next scan boundary (time.sleep overshoots by
                 # ~0.1 ms; the next wake integrates whatever is due by then).
                 delay = ((drv.k // spp) + 1) * spp * dt - (clock() - t0)
@@ -273,6 +285,18 @@ class RealtimeSim:
             log.exception("realtime_runner_failed")
         finally:
             self._wall_end = clock() - t0
+
+    def lag_episodes(self) -> list[list[float]]:
+        """This process's stalls: ``[start, end, lag]`` each, on ``time.monotonic()`` [s], oldest first.
+
+        A stall is a wake more than two scans late (an S7-1200 never is): ``start``
+        is when the plant stood still, ``end`` when it had caught up, ``lag`` how far
+        behind the wall clock it was.  The last 65,536 are kept (``lag_episodes_total``
+        in :meth:`status` counts all).
+        """
+        n = self._episode_n
+        rows = self._episodes[:n] if n <= _EPISODES else np.roll(self._episodes, -(n % _EPISODES), axis=0)
+        return [[round(float(a), 6), round(float(b), 6), round(float(c), 6)] for a, b, c in rows]
 
     # -- control handle -----------------------------------------------------------------
     def inject(self, name: str, **params: Any) -> None:
@@ -314,6 +338,7 @@ class RealtimeSim:
             "max_lag_s": self.max_lag_s,
             "lag_median_s": float(med),
             "lag_p99_s": float(p99),
+            "lag_episodes_total": self._episode_n,
             "wakes": self.wakes,
             "bursts_split": self.bursts_split,
             "scans": self.plc.scans,
@@ -569,8 +594,9 @@ def _handle_control(sim: RealtimeSim, msg: dict[str, Any]) -> dict[str, Any]:
     elif cmd == "plant_response":
         return {"ok": True, "plant_response": sim.plant_response(float(msg["t0_s"]), msg.get("t1_s"))}
     elif cmd == "stop":
-        # The final status follows as the "stopped" event once the sim has stopped; this is a snapshot.
-        return {"ok": True, "status": sim.status()}
+        # The final status follows as the "stopped" event once the sim has stopped; this is a snapshot,
+        # with the process's stalls (what a soak judges its faults by)
+        return {"ok": True, "status": {**sim.status(), "lag_episodes": sim.lag_episodes()}}
     else:
         raise ScenarioError(
             f"unknown control command {cmd!r} (inject, clear, set_inputs, pulse_reset, status, plant_response, stop)"

@@ -7,6 +7,8 @@ and clock-drift figures are measured by ``benchmarks/realtime_clock.py``, not he
 
 from __future__ import annotations
 
+import os
+import signal
 import subprocess
 import sys
 import time
@@ -203,3 +205,22 @@ def test_subprocess_factory_passes_serve_options(soft_plc_factory):
     rep = _report(link)
     assert not rep.auto_mode and not rep.cycle_start
     link.close()
+
+
+def test_the_soft_plc_records_each_stall_of_its_own_process_on_the_monotonic_clock(soft_plc_factory):
+    # a stall we cause: SIGSTOP of the soft-PLC's process; the plant stands still from the stop at the latest
+    # and has caught up only after the continue, so its recorded stall spans both and is at least that late
+    _host, _port, handle = soft_plc_factory()
+    wait_for(lambda: handle.status()["t_s"] > 0.2, what="the soft-PLC running")
+    before = handle.status()["lag_episodes_total"]
+    t_stop = time.monotonic()
+    os.kill(handle.proc.pid, signal.SIGSTOP)
+    time.sleep(0.3)
+    t_cont = time.monotonic()
+    os.kill(handle.proc.pid, signal.SIGCONT)
+    wait_for(lambda: handle.status()["lag_episodes_total"] > before, what="the stall recorded")
+    final = handle.stop()
+    spans = [e for e in final["lag_episodes"] if e[0] <= t_stop and e[1] >= t_cont]
+    assert len(spans) == 1, final["lag_episodes"]
+    assert spans[0][2] >= t_cont - t_stop - 1e-3
+    assert final["lag_episodes_total"] == len(final["lag_episodes"])

@@ -178,6 +178,49 @@ def test_the_counts_and_the_unexpected_list_agree_with_the_rows():
 
 
 # ----------------------------------------------------------------------------------------
+# the soft-PLC's own stalls
+# ----------------------------------------------------------------------------------------
+def plc_stall(start_s: float, length_s: float) -> Stall:
+    """The soft-PLC process standing still for ``length_s`` (its lag at the wake: the same)."""
+    return Stall(start_s, start_s + length_s, length_s)
+
+
+def test_a_soft_plc_stall_counts_as_stopped_time_in_a_timing_window():
+    # the read waited on a soft-PLC that stood still for the I/O timeout: no probe saw the host stop
+    stall = plc_stall(10.0, 0.021)
+    v = classify_faults([fault(10.0, "LINK_TIMEOUT")], [], RULE, plc_stalls=[stall])
+    row = v["faults"][0]
+    assert row["explained"] is True and row["by"] == "soft-PLC" and row["stopped_ms"] == 0.0
+    assert row["soft_plc_stopped_ms"] == pytest.approx(21.0, abs=0.01)
+    assert v["faults_explained_by_soft_plc_stall"] == 1 == v["faults_explained_by_host_stall"]
+    assert not classify_faults([fault(10.0, "LINK_TIMEOUT")], [], RULE, plc_stalls=[plc_stall(10.0, 0.015)])[
+        "faults"][0]["explained"]
+
+
+def test_a_motion_fault_soon_after_the_soft_plc_ran_later_than_the_io_timeout_is_laid_to_it():
+    late = plc_stall(9.5, RULE.io_timeout_s + 0.005)  # ended 0.475 s before the fault
+    v = classify_faults([fault(10.0, "OVERSPEED")], [], RULE, plc_stalls=[late])
+    row = v["faults"][0]
+    assert row["explained"] is True and row["by"] == "soft-PLC"
+    assert row["soft_plc_stall"] == {"lag_ms": 25.0, "ended_before_fault_s": 0.475}
+
+
+@pytest.mark.parametrize(
+    "stall",
+    [plc_stall(9.5, RULE.io_timeout_s - 0.002),  # not later than the PLC may answer
+     plc_stall(8.0, 0.5)],  # long, but over more than motion_after_s before the fault
+)
+def test_a_motion_fault_after_a_short_or_an_old_soft_plc_stall_is_unexpected(stall):
+    v = classify_faults([fault(10.0, "FOLLOWING_ERROR")], [], RULE, plc_stalls=[stall])
+    assert v["faults_unexpected"] == 1 and v["faults"][0]["by"] is None
+
+
+def test_a_host_stall_is_still_named_the_host_when_the_soft_plc_stalled_too():
+    v = classify_faults([fault(100.0)], [gap(100.0 - 0.026, 0.0259)], RULE, plc_stalls=[plc_stall(99.98, 0.03)])
+    assert v["faults"][0]["by"] == "host" and v["faults_explained_by_soft_plc_stall"] == 0
+
+
+# ----------------------------------------------------------------------------------------
 # summaries, clocks, steal
 # ----------------------------------------------------------------------------------------
 def test_the_stall_summary_histogram_counts_every_stall_once():
@@ -296,6 +339,12 @@ def test_soak_classify_reads_a_saved_result_back(tmp_path):
     out = soak.reclassify(str(path))
     assert [r["explained"] for r in out["fault_classification"]] == [True, False]
     assert out["faults_unexpected"] == 1 and out["host_stalls"]["count"] == 2
+    # the soft-PLC's stalls, saved beside the probes', are read back too
+    saved["soft_plc_stalls_raw"] = [[19.985, 20.006, 0.021]]
+    path.write_text(json.dumps(saved))
+    out = soak.reclassify(str(path))
+    assert [r["explained"] for r in out["fault_classification"]] == [True, True]
+    assert out["faults_explained_by_soft_plc_stall"] == 1
     with pytest.raises(SystemExit):
         soak.main(["classify", str(tmp_path / "missing.json")])
 
