@@ -75,6 +75,13 @@ class PlcConfig(BaseModel):
         description="stop: the pump command ramps to 0 at this rate, rpm/s (40000 ≈ 2.7 m/s² of slide "
         "deceleration on the default pump and fast cylinders, below g: the fast cylinders stay pressurised)",
     )
+    stop_damping_rpm_per_bar: float = Field(
+        35.0, ge=0.0,
+        description="stop in FA or FR (the pump carries the slide): the pump command also loses this × the net "
+        "upward force on the slide in fast-cylinder bar (main and fast pressures against the slide's weight), "
+        "rpm/bar, so that the fast cylinders' oil spring does not throw the slide back once it has stopped "
+        "(35 = the runtime's own PLC-side damping gain, control.pressure_feedback); 0 = the bare ramp",
+    )
     stop_hold_s: float = Field(
         0.05, ge=0.0,
         description="stop in DT/BL: the main cylinder is held closed this long (YB1 closes, the slide comes to "
@@ -215,6 +222,7 @@ class SoftPlc:
         slide: SlideBalance | None = None,
     ) -> None:
         self.config = config or PlcConfig()
+        self._slide_known = slide is not None  # the machine constants the stop's damping and FR hold need
         if slide is None:
             # a plant without a config (a test double): the stop can only follow the main pressure alone
             log.info("plc_without_slide_constants", rule="V-ring/counter follow the main pressure in a stop")
@@ -261,6 +269,7 @@ class SoftPlc:
         # stop sequence (outputs not live): the stage it began in, when, and where the decompression stands
         self.stop_stage: str | None = None
         self._stop_since: float | None = None
+        self._stop_ramp_rpm = 0.0  # the stop's pump ramp (the command less its damping)
         self._live_stage: str | None = None
         self.prefill_locked = False
         self.pc_alive = False
@@ -382,7 +391,7 @@ class SoftPlc:
             # A PC that ends a stroke on purpose (inactive, no fault code) has already brought the
             # slide to rest: its 0 is applied as it is.
             faulted = self.watchdog_tripped or self.fault_latched or estop or cmd.fault_code != 0 or not self.pc_alive
-            start = out.pump_rpm_cmd
+            start = self._stop_ramp_rpm if t != self._stop_since else out.pump_rpm_cmd
             if faulted and t == self._stop_since:
                 # The drive's quick stop ramps from the speed the pump has, not from the last command (a
                 # pump still accelerating toward it would keep accelerating until the ramp met it); the
@@ -391,7 +400,17 @@ class SoftPlc:
                 if actual is not None and math.isfinite(float(actual[0])):
                     start = float(actual[0])
             decel = (cfg.stop_pump_decel_rpm_s if faulted else math.inf) * step
-            rpm = _clamp(0.0, start - decel, start + decel)
+            rpm = self._stop_ramp_rpm = _clamp(0.0, start - decel, start + decel)
+            if faulted and self.stop_stage in ("FA", "FR") and self._slide_known:
+                # The ramp alone stops a moving slide on the fast cylinders' oil, which then throws it back
+                # (≈ 11 Hz): the pump also lets out (or in) oil in proportion to the fast cylinders' force
+                # above the share of the slide's weight the main cylinder does not carry, so the slide comes
+                # to rest in balance on them instead of springing off them (and they are never pumped below
+                # empty while the main cylinder's oil holds the slide).
+                sl = self.slide
+                need_N = max(sl.weight_N - p_m * sl.main_area_m2, 0.0)
+                excess_bar = (float(plant.p_f[0]) * sl.fast_area_m2 - need_N) / sl.fast_area_m2 / BAR
+                rpm = _clamp(rpm - cfg.stop_damping_rpm_per_bar * excess_bar, -self.pump_max_rpm, self.pump_max_rpm)
             out.valve_mA = 0.0
         # PLC-side speed limit on the approach to the tool (FA, DT, or a stop), whoever commands.
         approach = cmd.k_fa or cmd.k_dt or not live
@@ -411,7 +430,8 @@ class SoftPlc:
         ):
             self._decompress_since = None
         holding = not live and self.stop_stage in ("DT", "BL")
-        net_N = self.slide.net_N(p_m, float(plant.p_f[0]))
+        p_f = float(plant.p_f[0])
+        net_N = self.slide.net_N(p_m, p_f)
         if holding:
             # Hold the main cylinder closed, then decompress it through the metered decompression
             # valve (its rate is set by that orifice) while the V-ring/counter follow the net force down
@@ -432,6 +452,12 @@ class SoftPlc:
             # once would dump p_m before the V-ring/counter forces are released, and those
             # (3.6 MN on the default part) would slam the slide down.
             want_prefill = not cmd.k_bl and not out.decompress_open
+            if (not live and self.stop_stage == "FR" and self._slide_known and not out.prefill_open
+                    and self.slide.net_N(0.0, p_f) < 0.0):
+                # a stop in FR before the prefill opened, while the fast cylinders cannot carry the slide (empty
+                # after BL): the main cylinder's oil holds it, so the prefill stays shut (once open, the main
+                # cylinder is empty and shutting it would stop a falling slide on that column alone)
+                want_prefill = False
         # Interlock: the prefill valve opens only below prefill_open_max_Pa (a poppet that cannot be
         # pushed open against the main pressure); once open it stays open.
         self.prefill_locked = want_prefill and not out.prefill_open and p_m >= cfg.prefill_open_max_Pa

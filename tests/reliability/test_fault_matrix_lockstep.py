@@ -29,10 +29,11 @@ CASE_NAMES = [
 KNOWN: dict[str, dict[str, str]] = {
     "stop": {
         "estop-FR": (
-            "FR at −194 mm/s: the PLC's pump ramp stops the slide on the fast cylinders' oil in ≈ 24 ms (p_f 40 → "
-            "123 bar), overshooting to −197 mm/s in the first ms (1.7 %, the check allows 1 %), then the column "
-            "rebounds the slide up at ≈ 128 mm/s over ≈ 4 mm before its ≈ 11 Hz swing dies out; the stop in FR "
-            "(hil_sim/plc.py, the stop's pump ramp) needs damping of that rebound"
+            "FR at −194 mm/s, still accelerating toward its plateau: the slide keeps its acceleration for the "
+            "first ms of the stop (the fast cylinders' oil spring) and peaks at −197 mm/s (1.7 %, the check allows "
+            "1 %, which it derives from FR's plateau); the stop's damped pump ramp then brings it to rest in "
+            "balance on the fast cylinders (p_f 28 → 120 bar → 60 bar) after one rebound up at ≈ 82 mm/s over "
+            "≈ 2 mm (hil_sim/plc.py, the stop's damping)"
         ),
     },
 }

@@ -34,6 +34,16 @@ def test_every_fault_in_every_stage_ends_in_a_safe_stop(fault, stage):
         assert r["travel_after_fault_mm"] <= lim.travel_mm
 
 
+def test_a_stop_at_frs_start_holds_the_slide_on_the_main_cylinder_while_the_fast_cylinders_are_empty():
+    # 20 ms into FR the slide still rises from BL on the decompressing main cylinder and the fast cylinders are
+    # empty: a stop that opened the prefill (or only ramped the pump) let the slide fall at ~ -210 mm/s, 6 mm
+    doc = run_case(resolve_case("estop", "FR"), stage="FR", after_s=0.02)
+    r, lim = doc["plant_response"], StopLimits()
+    assert doc["fault_stage"] == "FR" and all(doc["checks"].values()), (doc["checks"], r)
+    assert r["travel_after_fault_mm"] <= lim.travel_mm
+    assert abs(r["peak_speed_mm_s"]) <= max(abs(r["speed_at_fault_mm_s"]), lim.peak_speed_floor_mm_s)
+
+
 def test_a_pc_that_hangs_in_fa_stops_the_slide_well_before_the_tool(armed_loop):
     sim = LockstepSim()
     loop = armed_loop(sim)
