@@ -272,9 +272,15 @@ class RealtimeSim:
                             time.sleep(0)  # let the S7 handlers in during a long catch-up
                     self.plc.catching_up = False
                     if stalled:
-                        row = self._episodes[self._episode_n % _EPISODES]
-                        row[0], row[1], row[2] = t_stood + to_mono, clock() + to_mono, lag
-                        self._episode_n += 1
+                        start, end, n = t_stood + to_mono, clock() + to_mono, self._episode_n
+                        prev = self._episodes[(n - 1) % _EPISODES] if n else None
+                        if prev is not None and start <= prev[1]:
+                            # stopped again before it had caught up (or during the catch-up): one stall
+                            prev[1], prev[2] = end, max(prev[2], lag)
+                        else:
+                            row = self._episodes[n % _EPISODES]
+                            row[0], row[1], row[2] = start, end, lag
+                            self._episode_n = n + 1
                 # One wake per scan: sleep to the next scan boundary (time.sleep overshoots by
                 # ~0.1 ms; the next wake integrates whatever is due by then).
                 delay = ((drv.k // spp) + 1) * spp * dt - (clock() - t0)
@@ -291,7 +297,8 @@ class RealtimeSim:
 
         A stall is a wake more than two scans late (an S7-1200 never is): ``start``
         is when the plant stood still, ``end`` when it had caught up, ``lag`` how far
-        behind the wall clock it was.  The last 65,536 are kept (``lag_episodes_total``
+        behind the wall clock it was at most (a wake late again before the catch-up
+        ended belongs to the same stall).  The last 65,536 are kept (``lag_episodes_total``
         in :meth:`status` counts all).
         """
         n = self._episode_n

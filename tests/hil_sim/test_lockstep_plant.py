@@ -90,9 +90,13 @@ def test_watchdog_stops_the_press_when_the_pc_stalls_mid_stroke():
     sim.advance(sim.plc.config.watchdog_timeout_s + 0.001)  # no more PC cycles
     assert sim.report().pc_watchdog_tripped
     sim.advance(rpm / sim.plc.config.stop_pump_decel_rpm_s)  # the stop ramp
-    assert sim.plc.outputs.pump_rpm_cmd == 0.0
     sim.advance(0.3)
-    assert abs(sim.plant.v[0]) < 0.01, "pump at 0 rpm: the slide has stopped"
+    assert abs(sim.plant.v[0]) < 0.01, "the slide has stopped"
+    # at rest in balance on the fast cylinders: their pressure carries the slide's weight, and the damped pump
+    # only makes up their leakage
+    balance = sim.plc.slide
+    assert sim.plant.p_f[0] == pytest.approx(balance.weight_N / balance.fast_area_m2, rel=0.02)
+    assert abs(sim.plc.outputs.pump_rpm_cmd) < 0.01 * rpm
 
 
 def test_part_scenario_merges_the_part_file_into_the_plant_config():

@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -212,13 +213,19 @@ def test_the_soft_plc_records_each_stall_of_its_own_process_on_the_monotonic_clo
     # and has caught up only after the continue, so its recorded stall spans both and is at least that late
     _host, _port, handle = soft_plc_factory()
     wait_for(lambda: handle.status()["t_s"] > 0.2, what="the soft-PLC running")
-    before = handle.status()["lag_episodes_total"]
-    t_stop = time.monotonic()
-    os.kill(handle.proc.pid, signal.SIGSTOP)
+    pid = handle.proc.pid
+    os.kill(pid, signal.SIGSTOP)
+    wait_for(lambda: Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "T", what="stopped")
+    t_stop = time.monotonic()  # the process is stopped by now
     time.sleep(0.3)
-    t_cont = time.monotonic()
-    os.kill(handle.proc.pid, signal.SIGCONT)
-    wait_for(lambda: handle.status()["lag_episodes_total"] > before, what="the stall recorded")
+    t_cont = time.monotonic()  # and still stopped then
+    os.kill(pid, signal.SIGCONT)
+    # its runner sees the stall at its first wake after the continue and records it once it has caught up
+    # (a later wake on time); its status answers may come before either
+    def caught_up() -> bool:
+        st = handle.status()
+        return st["max_lag_s"] >= t_cont - t_stop and st["lag_s"] < 0.002
+    wait_for(caught_up, what="the stall measured and caught up")
     final = handle.stop()
     spans = [e for e in final["lag_episodes"] if e[0] <= t_stop and e[1] >= t_cont]
     assert len(spans) == 1, final["lag_episodes"]
