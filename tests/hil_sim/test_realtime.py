@@ -220,12 +220,10 @@ def test_the_soft_plc_records_each_stall_of_its_own_process_on_the_monotonic_clo
     time.sleep(0.3)
     t_cont = time.monotonic()  # and still stopped then
     os.kill(pid, signal.SIGCONT)
-    # its runner sees the stall at its first wake after the continue and records it once it has caught up
-    # (a later wake on time); its status answers may come before either
-    def caught_up() -> bool:
-        st = handle.status()
-        return st["max_lag_s"] >= t_cont - t_stop and st["lag_s"] < 0.002
-    wait_for(caught_up, what="the stall measured and caught up")
+    # its runner sees the stall at its first wake after the continue and records it once it has caught up,
+    # before its next wake; its status answers may come before either
+    seen = wait_for(lambda: (st := handle.status())["max_lag_s"] >= t_cont - t_stop and st, what="the stall")
+    wait_for(lambda: handle.status()["wakes"] > seen["wakes"], what="the wake after its catch-up")
     final = handle.stop()
     spans = [e for e in final["lag_episodes"] if e[0] <= t_stop and e[1] >= t_cont]
     assert len(spans) == 1, final["lag_episodes"]
