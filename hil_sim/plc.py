@@ -77,10 +77,10 @@ class PlcConfig(BaseModel):
     )
     stop_damping_rpm_per_bar: float = Field(
         35.0, ge=0.0,
-        description="stop in FA or FR (the pump carries the slide): the pump command also loses this × the net "
-        "upward force on the slide in fast-cylinder bar (main and fast pressures against the slide's weight), "
-        "rpm/bar, so that the fast cylinders' oil spring does not throw the slide back once it has stopped "
-        "(35 = the runtime's own PLC-side damping gain, control.pressure_feedback); 0 = the bare ramp",
+        description="stop in FA or FR (the pump carries the slide): the pump command also loses this × the fast "
+        "pressure above the share of the slide's weight the main cylinder does not carry, rpm/bar, so that the "
+        "fast cylinders' oil spring does not throw the slide back once it has stopped (35 = the runtime's own "
+        "PLC-side damping gain, control.pressure_feedback); 0 = the bare ramp",
     )
     stop_hold_s: float = Field(
         0.05, ge=0.0,
@@ -371,11 +371,11 @@ class SoftPlc:
 
         live = self.pc_alive and not self.watchdog_tripped and not self.fault_latched and not estop
         live = live and cmd.controller_active
-        p_m = float(plant.p_m[0])
+        p_m, p_f = float(plant.p_m[0]), float(plant.p_f[0])
         x_m = float(plant.sensor_position_m()[0])  # once per scan: the one BTL7 sample of this scan
         out = self.outputs
         if live:
-            pump, valve = self._played(cmd, float(plant.p_f[0]) / BAR)
+            pump, valve = self._played(cmd, p_f / BAR)
             rpm = _clamp(_finite_or_zero(pump), -self.pump_max_rpm, self.pump_max_rpm)
             out.valve_mA = _clamp(_finite_or_zero(valve), 0.0, cfg.valve_max_mA)
             self._stop_since = None
@@ -409,7 +409,7 @@ class SoftPlc:
                 # empty while the main cylinder's oil holds the slide).
                 sl = self.slide
                 need_N = max(sl.weight_N - p_m * sl.main_area_m2, 0.0)
-                excess_bar = (float(plant.p_f[0]) * sl.fast_area_m2 - need_N) / sl.fast_area_m2 / BAR
+                excess_bar = (p_f * sl.fast_area_m2 - need_N) / sl.fast_area_m2 / BAR
                 rpm = _clamp(rpm - cfg.stop_damping_rpm_per_bar * excess_bar, -self.pump_max_rpm, self.pump_max_rpm)
             out.valve_mA = 0.0
         # PLC-side speed limit on the approach to the tool (FA, DT, or a stop), whoever commands.
@@ -430,7 +430,6 @@ class SoftPlc:
         ):
             self._decompress_since = None
         holding = not live and self.stop_stage in ("DT", "BL")
-        p_f = float(plant.p_f[0])
         net_N = self.slide.net_N(p_m, p_f)
         if holding:
             # Hold the main cylinder closed, then decompress it through the metered decompression
@@ -479,7 +478,7 @@ class SoftPlc:
         rep.ring_position_mm[slot] = rep.slide_position_mm
         rep.ring_stamp[slot] = ring_stamp(self.heartbeat)
         rep.main_pressure_bar = p_m / BAR
-        rep.fast_pressure_bar = float(plant.p_f[0]) / BAR
+        rep.fast_pressure_bar = p_f / BAR
         rep.supply_pressure_bar = float(plant.p_s[0]) / BAR
         rep.auto_mode = inp.auto_mode
         rep.cycle_start = inp.cycle_start
