@@ -277,7 +277,8 @@ def classify_faults(
         (those rows) and ``faults``: each fault with ``explained``, the
         window, the time stopped in it on any CPU and on every CPU at once
         (ms), the CPUs whose probes stopped in it, the soft-PLC's time
-        stopped in it, and the soft-PLC's nearest stall before it.
+        stopped in it, and the soft-PLC's worst stall of the second before it
+        (``soft_plc_stall``; ``ended_before_fault_s`` < 0: still running then).
     """
     cpus = sorted(cpus) if cpus is not None else sorted({s.cpu for s in stalls if s.cpu is not None})
     plc_stalls = sorted(plc_stalls, key=lambda s: s.end_s)
@@ -304,10 +305,10 @@ def classify_faults(
             plc_in = [s for s in plc_stalls if s.end_s > lo and s.start_s < hi]
             host = stopped_s(inside, lo, hi)
             got = stopped_s([*inside, *plc_in], lo, hi)
-            by_host = host >= need - rule.resolution_s
+            ok = got >= need - rule.resolution_s
             row.update(
-                explained=got >= need - rule.resolution_s,
-                by="host" if by_host else ("soft-PLC" if got >= need - rule.resolution_s else None),
+                explained=ok,
+                by="host" if host >= need - rule.resolution_s else ("soft-PLC" if ok else None),
                 window_s=[round(lo, 4), round(hi, 4)],
                 need_ms=round(need * 1e3, 2),
                 stopped_ms=round(host * 1e3, 2),
