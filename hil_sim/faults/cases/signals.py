@@ -134,6 +134,23 @@ def _service_state(last, svc) -> str:
     )
 
 
+def _after_on_plc_clock(plc, sample, seconds: float, t_sig: float, tick_s: float) -> None:
+    """Return once ``seconds`` have passed since the signal on the wall clock and on the PLC's own.
+
+    The PLC's watchdog counts its own scans: a soft-PLC starved by a busy host runs them late, and what it
+    does 0.3 s after a kill is judged on its heartbeat (from ``sample``'s, the last block read before the
+    signal), not on a wall clock it fell behind (at most 10 s more).
+    """
+    time.sleep(max(0.0, seconds - (time.monotonic() - t_sig)))
+    if sample is None:
+        return
+    ticks, deadline = round(seconds / tick_s), time.monotonic() + 10.0
+    while (plc.status()["plc_heartbeat"] - sample.plc.plc_heartbeat) % 2**32 < ticks:
+        if time.monotonic() > deadline:
+            return
+        time.sleep(0.02)
+
+
 def _signal_realtime(ctx: Ctx, sig: int) -> Outcome:
     from fbpress.hil_sim.faults.rig import _epoch, _parse_log
     from fbpress.hil_sim.faults.service import S7Monitor, ServiceProcess, as_production_service, write_service_config
@@ -176,11 +193,11 @@ def _signal_realtime(ctx: Ctx, sig: int) -> Outcome:
         mon.fast(0.5)
         # a sample taken in fast mode just before the signal: the block the PLC held then (cycles below)
         t_fast = time.monotonic()
-        mon.wait_for(lambda s: s.t > t_fast + 0.002, max_s=0.5)
+        before_sig = mon.wait_for(lambda s: s.t > t_fast + 0.002, max_s=0.5)
         out.onset = t_sig = svc.signal(sig)
         rc = svc.wait(15.0)
         out.extra["exit_code"] = rc
-        time.sleep(max(0.0, 0.3 - (time.monotonic() - t_sig)))
+        _after_on_plc_clock(plc, before_sig, 0.3, t_sig, cfg.plc.heartbeat_period_s)
         if sig == signal.SIGTERM:
             seen = mon.since(t_sig - 0.05)
             i = next(
