@@ -131,6 +131,12 @@ class SlideBalance:
         """Upward hydraulic force on the slide less its weight [N]: what the tool's forces hold."""
         return main_Pa * self.main_area_m2 + fast_Pa * self.fast_area_m2 - self.weight_N
 
+    def fast_excess_Pa(self, main_Pa: float, fast_Pa: float) -> float:  # noqa: N802 - unit suffix
+        """Fast pressure above what the fast cylinders must carry: the slide's weight less the main cylinder's
+        share [Pa] (< 0: they cannot carry their part; the main cylinder's oil never counts against them)."""
+        need_N = max(self.weight_N - main_Pa * self.main_area_m2, 0.0)
+        return fast_Pa - need_N / self.fast_area_m2
+
 
 @dataclass(slots=True)
 class OperatorInputs:
@@ -407,9 +413,7 @@ class SoftPlc:
                 # above the share of the slide's weight the main cylinder does not carry, so the slide comes
                 # to rest in balance on them instead of springing off them (and they are never pumped below
                 # empty while the main cylinder's oil holds the slide).
-                sl = self.slide
-                need_N = max(sl.weight_N - p_m * sl.main_area_m2, 0.0)
-                excess_bar = (p_f * sl.fast_area_m2 - need_N) / sl.fast_area_m2 / BAR
+                excess_bar = self.slide.fast_excess_Pa(p_m, p_f) / BAR
                 rpm = _clamp(rpm - cfg.stop_damping_rpm_per_bar * excess_bar, -self.pump_max_rpm, self.pump_max_rpm)
             out.valve_mA = 0.0
         # PLC-side speed limit on the approach to the tool (FA, DT, or a stop), whoever commands.
@@ -452,7 +456,7 @@ class SoftPlc:
             # (3.6 MN on the default part) would slam the slide down.
             want_prefill = not cmd.k_bl and not out.decompress_open
             if (not live and self.stop_stage == "FR" and self._slide_known and not out.prefill_open
-                    and self.slide.net_N(0.0, p_f) < 0.0):
+                    and self.slide.fast_excess_Pa(0.0, p_f) < 0.0):
                 # a stop in FR before the prefill opened, while the fast cylinders cannot carry the slide (empty
                 # after BL): the main cylinder's oil holds it, so the prefill stays shut (once open, the main
                 # cylinder is empty and shutting it would stop a falling slide on that column alone)
