@@ -220,12 +220,8 @@ class PressPopulation:
             The command preview (see :meth:`fbpress.tuning.tune.plc.PopulationPlc.scan`).
         """
         plc, u, be = self.plc, self._u, self._be
-        u[:, 0] = plc.pump_rpm_cmd
-        u[:, 1] = plc.valve_mA
-        u[:, 2] = plc.prefill_open
-        u[:, 3] = plc.decompress_open
-        u[:, 4] = plc.eject_enable
-        u[:, 5] = plc.forces_cmd
+        for i, name in enumerate(INPUT_NAMES):  # the PLC's outputs are named as the plant's inputs
+            u[:, i] = getattr(plc, name)
         for _ in range(self._samples_per_scan):
             be.advance(u, self._sample_steps, self.dt)
             self._capture(be.states[:, self._ix])
